@@ -1,0 +1,44 @@
+# telegate-jax: common tasks. `make install` once, then any target.
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+export JAX_PLATFORMS ?= cpu
+
+.PHONY: install system-deps test test-fast lint bench demo clean
+
+install: system-deps
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[dev]'
+	@echo "installed into $(VENV); run 'make demo' or 'make test'"
+
+# libosmesa6 renders offscreen without a GPU; installed when we may (root + apt).
+system-deps:
+	@if dpkg -s libosmesa6 >/dev/null 2>&1; then :; \
+	elif command -v apt-get >/dev/null 2>&1 && [ "$$(id -u)" = 0 ]; then \
+	  apt-get install -y -q libosmesa6 >/dev/null 2>&1 || \
+	  (apt-get update -q >/dev/null 2>&1 && apt-get install -y -q libosmesa6 >/dev/null 2>&1) || \
+	  echo "warning: could not install libosmesa6; offscreen rendering will be skipped"; \
+	else echo "note: install libosmesa6 (Debian/Ubuntu) for offscreen rendering"; fi
+
+test:
+	$(BIN)/python -m pytest -q
+
+test-fast:
+	$(BIN)/python -m pytest -q -m "not slow"
+
+lint:
+	$(BIN)/ruff check src tests bench experiments
+
+bench:
+	$(BIN)/python bench/physics.py --num-envs 8 32 --steps 50
+
+# The main job on the embedded default: build the synthetic library, check it, picture it.
+demo:
+	$(BIN)/python -m telegate_jax.motion synth --out runs/demo/motions --minutes 6 --seed 0 --force
+	$(BIN)/python -m telegate_jax.motion info runs/demo/motions
+	$(BIN)/python -m telegate_jax.motion contact-sheet runs/demo/motions --out runs/demo/contact_sheet.png
+	@echo "demo: motions in runs/demo/motions, contact sheet runs/demo/contact_sheet.png"
+
+clean:
+	rm -rf runs/demo .pytest_cache

@@ -1,0 +1,31 @@
+"""Shared test setup: CPU JAX with the persistent compilation cache, data locations."""
+
+import os
+from pathlib import Path
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+from telegate_jax.gl import configure_offscreen  # noqa: E402
+
+configure_offscreen()  # before anything imports mujoco
+
+import pytest  # noqa: E402
+
+from telegate_jax import jax_cache  # noqa: E402
+
+jax_cache.enable()
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def g1_moves_dir() -> Path:
+    """The real G1 clips: $TELEGATE_G1_MOVES, else ../shared/motions/g1_moves beside the repo."""
+    env = os.environ.get("TELEGATE_G1_MOVES")
+    return Path(env) if env else REPO.parent / "shared" / "motions" / "g1_moves"
+
+
+@pytest.fixture(scope="session")
+def g1_moves() -> Path:
+    path = g1_moves_dir()
+    if not (path / "csv").is_dir():
+        pytest.skip(f"g1_moves clips not found at {path} (set TELEGATE_G1_MOVES)")
+    return path
