@@ -1,0 +1,180 @@
+"""Reward terms of the paper's Table (13 tracking terms, 9 penalties), each a pure function.
+
+`r_t = dt * (sum_i w_i r_i^track + sum_j w_j r_j^reg)` with the paper's weights
+(`RewardWeights`) and dt = 0.02 s. Tracking terms lie in (0, 1] and equal 1 at the
+reference; penalties are non-negative magnitudes with negative weights.
+
+Frames. Body positions are compared relative to the pelvis in each side's own pelvis
+frame (as the termination rule and E_mpjpe are); body rotations in the world frame after
+turning the reference about z by the heading difference of the two pelvises (so pelvis
+roll and pitch errors count, a heading drift does not); body and root velocities in each
+side's pelvis frame; heights in the world frame.
+
+Normalising the sums. The paper writes every term as exp(-s * sum of errors). Taken
+literally over 17 upper-body links or 30 rotations, a typical 5 cm / 0.1 rad error per
+link drives exp() to ~1e-4, where the term has no gradient left. So terms whose sum runs
+over many elements use the mean over those elements (`mean` below), keeping the paper's
+scale s per element; the others keep the plain sum. With typical mid-training errors
+the arguments then sit in about 0.1..2:
+
+| term | error per element | reduction | s | typical s*err |
+| upper / lower body position | |dx| (m) | mean | 10 | 0.5 |
+| foot position | |dx| (m) | sum | 10 | 1.0 |
+| body rotation | angle (rad) | mean | 10 | 1.0 |
+| body linear velocity | |dv|^2 | sum | 0.2 | 0.5 |
+| body angular velocity | |dw|^2 | sum | 0.02 | 0.6 |
+| joint position | |dq| | sum | 0.1 | 0.3 |
+| joint velocity | |dqd| | mean | 1.0 | 0.5 |
+| root linear / angular velocity | |dv_i|, |dw_i| | sum | 1.0 / 0.1 | 0.3 / 0.1 |
+| roll-pitch | |d angle| | sum | 5 | 0.5 |
+| root height, foot height | |dz| | sum | 10 | 0.3 |
+
+Penalties: soft joint limits are the middle 90 % of each range; the velocity limit is the
+motor's; torque is the mean of tau^2 over the substeps; joint acceleration is the change
+of joint velocity over one control step; a foot is in contact when one of its sole
+capsules touches the floor; self-collision counts the self pairs in contact.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from telegate_jax import robot
+from telegate_jax.envs import quat
+
+UPPER = jnp.asarray(robot.UPPER_BODY)
+LOWER = jnp.asarray(robot.LOWER_BODY)
+FEET = jnp.asarray(robot.FEET)
+SOFT_LIMIT_FACTOR = 0.9
+
+
+@struct.dataclass
+class RewardWeights:
+    upper_body_pos: float = 1.0
+    lower_body_pos: float = 0.5
+    foot_pos: float = 2.1
+    body_rot: float = 0.5
+    body_lin_vel: float = 0.5
+    body_ang_vel: float = 0.5
+    joint_pos: float = 0.75
+    joint_vel: float = 0.5
+    root_lin_vel: float = 1.0
+    root_ang_vel: float = 1.0
+    roll_pitch: float = 1.0
+    root_height: float = 1.0
+    foot_height: float = 1.0
+    action_rate: float = -0.5
+    torque: float = -2e-5
+    joint_pos_limit: float = -10.0
+    joint_vel_limit: float = -5.0
+    self_collision: float = -10.0
+    termination: float = -200.0
+    foot_slip: float = -0.5
+    foot_contact_ang_vel: float = -0.3
+    joint_smoothness: float = -1e-6
+
+
+TRACKING_TERMS = ("upper_body_pos", "lower_body_pos", "foot_pos", "body_rot", "body_lin_vel",
+                  "body_ang_vel", "joint_pos", "joint_vel", "root_lin_vel", "root_ang_vel",
+                  "roll_pitch", "root_height", "foot_height")
+PENALTY_TERMS = ("action_rate", "torque", "joint_pos_limit", "joint_vel_limit", "self_collision",
+                 "termination", "foot_slip", "foot_contact_ang_vel", "joint_smoothness")
+
+
+@struct.dataclass
+class BodyState:
+    """World-frame kinematics of the robot or of the reference at one instant."""
+
+    body_pos: jax.Array      # (30, 3)
+    body_quat: jax.Array     # (30, 4)
+    body_lin_vel: jax.Array  # (30, 3)
+    body_ang_vel: jax.Array  # (30, 3)
+    joint_pos: jax.Array     # (29,)
+    joint_vel: jax.Array     # (29,)
+
+
+def reference_state(library, frame) -> BodyState:
+    return BodyState(library.body_pos_w[frame], library.body_quat_w[frame],
+                     library.body_lin_vel_w[frame], library.body_ang_vel_w[frame],
+                     library.joint_pos[frame], library.joint_vel[frame])
+
+
+def _local_pos(s: BodyState):
+    return quat.rotate_inv(s.body_quat[0], s.body_pos - s.body_pos[0])
+
+
+def _local_vel(s: BodyState, v):
+    return quat.rotate_inv(s.body_quat[0], v)
+
+
+def _yaw(q):
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def _pos_error(robot_s, ref_s):
+    return jnp.linalg.norm(_local_pos(robot_s) - _local_pos(ref_s), axis=-1)  # (30,)
+
+
+def tracking_terms(robot_s: BodyState, ref_s: BodyState) -> dict:
+    """The 13 tracking terms, each in (0, 1], 1 at the reference."""
+    pos_err = _pos_error(robot_s, ref_s)
+    heading = quat.from_yaw(_yaw(robot_s.body_quat[0]) - _yaw(ref_s.body_quat[0]))
+    ref_rot = quat.mul(heading[None], ref_s.body_quat)
+    rot_err = quat.angle(quat.mul(quat.conj(ref_rot), robot_s.body_quat))
+    lin_err = _local_vel(robot_s, robot_s.body_lin_vel) - _local_vel(ref_s, ref_s.body_lin_vel)
+    ang_err = _local_vel(robot_s, robot_s.body_ang_vel) - _local_vel(ref_s, ref_s.body_ang_vel)
+    rp_err = quat.roll_pitch(robot_s.body_quat[0]) - quat.roll_pitch(ref_s.body_quat[0])
+    foot_h = robot_s.body_pos[FEET, 2] - ref_s.body_pos[FEET, 2]
+    return {
+        "upper_body_pos": jnp.exp(-10.0 * pos_err[UPPER].mean()),
+        "lower_body_pos": jnp.exp(-10.0 * pos_err[LOWER].mean()),
+        "foot_pos": jnp.exp(-10.0 * pos_err[FEET].sum()),
+        "body_rot": jnp.exp(-10.0 * rot_err.mean()),
+        "body_lin_vel": jnp.exp(-0.2 * jnp.sum(lin_err**2)),
+        "body_ang_vel": jnp.exp(-0.02 * jnp.sum(ang_err**2)),
+        "joint_pos": jnp.exp(-0.1 * jnp.abs(robot_s.joint_pos - ref_s.joint_pos).sum()),
+        "joint_vel": jnp.exp(-1.0 * jnp.abs(robot_s.joint_vel - ref_s.joint_vel).mean()),
+        "root_lin_vel": jnp.exp(-1.0 * jnp.abs(lin_err[0]).sum()),
+        "root_ang_vel": jnp.exp(-0.1 * jnp.abs(ang_err[0]).sum()),
+        "roll_pitch": jnp.exp(-5.0 * jnp.abs(rp_err).sum()),
+        "root_height": jnp.exp(-10.0 * jnp.abs(robot_s.body_pos[0, 2] - ref_s.body_pos[0, 2])),
+        "foot_height": jnp.exp(-10.0 * jnp.abs(foot_h).sum()),
+    }
+
+
+def soft_limits():
+    lo, hi = robot.JOINT_LIMITS[:, 0], robot.JOINT_LIMITS[:, 1]
+    mid, half = (lo + hi) / 2, (hi - lo) / 2 * SOFT_LIMIT_FACTOR
+    return jnp.asarray(mid - half), jnp.asarray(mid + half)
+
+
+def penalty_terms(robot_s: BodyState, *, action, prev_action, torque_sq, prev_joint_vel, dt,
+                  foot_contact, self_contacts, terminated) -> dict:
+    """The 9 penalties as non-negative magnitudes (zero at rest at the target pose)."""
+    lo, hi = soft_limits()
+    q, qd = robot_s.joint_pos, robot_s.joint_vel
+    qdd = (qd - prev_joint_vel) / dt
+    contact = foot_contact.astype(q.dtype)
+    foot_v = jnp.linalg.norm(robot_s.body_lin_vel[FEET, :2], axis=-1)
+    foot_w = jnp.linalg.norm(robot_s.body_ang_vel[FEET], axis=-1)
+    return {
+        "action_rate": jnp.sum((action - prev_action) ** 2),
+        "torque": jnp.sum(torque_sq),
+        "joint_pos_limit": jnp.sum(jnp.maximum(0.0, q - hi) + jnp.maximum(0.0, lo - q)),
+        "joint_vel_limit": jnp.sum(jnp.maximum(0.0, jnp.abs(qd) - jnp.asarray(robot.VELOCITY_LIMITS))),
+        "self_collision": jnp.sum(self_contacts.astype(q.dtype)),
+        "termination": terminated.astype(q.dtype),
+        "foot_slip": jnp.sum(foot_v * contact),
+        "foot_contact_ang_vel": jnp.sum(foot_w * contact),
+        "joint_smoothness": jnp.sum(0.02 * qd**2 + qdd**2),
+    }
+
+
+def combine(weights: RewardWeights, tracking: dict, penalties: dict, dt: float):
+    """Weighted terms (for logging) and the total reward, scaled by dt."""
+    weighted = {k: getattr(weights, k) * v for k, v in {**tracking, **penalties}.items()}
+    total = dt * sum(weighted.values())
+    return total, weighted

@@ -1,0 +1,285 @@
+"""The MJX tracking env: rewards, observations, terminations, randomisation, curriculum."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from telegate_jax import robot
+from telegate_jax.envs import curriculum, observations, randomization, rewards, terminations
+from telegate_jax.envs.tracking import TrackingEnv, default_config
+from telegate_jax.motion import kinematics, library
+
+NUM_ENVS = 8
+
+
+def _clip(name, seconds, category, phase=0.0, speed=0.3):
+    fps = 50.0
+    T = int(round(seconds * fps)) + 1
+    t = np.arange(T) / fps
+    joints = np.tile(robot.DEFAULT_JOINT_POS, (T, 1))
+    for j in robot.ARM_JOINTS:
+        joints[:, j] += 0.3 * np.sin(1.5 * t + phase + j)
+    joints[:, robot.WAIST_JOINTS[0]] += 0.2 * np.sin(t + phase)
+    yaw = 0.2 * t
+    quat = np.stack([np.cos(yaw / 2), 0 * t, 0 * t, np.sin(yaw / 2)], -1)
+    pos = np.stack([speed * t, 0 * t, robot.DEFAULT_ROOT_HEIGHT + 0 * t], -1)
+    return kinematics.make_clip(name, pos, quat, joints, fps, category=category)
+
+
+@pytest.fixture(scope="module")
+def lib():
+    return library.build_library([_clip("walk_a", 4.0, "walk"), _clip("dance_b", 12.0, "dance", 1.0),
+                                  _clip("jump_c", 3.0, "jump", 2.0, speed=0.0)])
+
+
+@pytest.fixture(scope="module")
+def env():
+    return TrackingEnv(default_config())
+
+
+@pytest.fixture(scope="module")
+def jitted(env):
+    reset = jax.jit(lambda p, L, k: env.reset_batch(p, L, k, NUM_ENVS))
+    step = jax.jit(env.step_batch)
+    return reset, step
+
+
+def _ref_state(lib, frame):
+    return jax.tree_util.tree_map(jnp.asarray, rewards.reference_state(lib, frame))
+
+
+# ------------------------------------------------------------------ rewards
+
+def test_tracking_terms_are_maximal_at_the_reference_and_fall_with_offset(lib):
+    w = rewards.RewardWeights()
+    ref = _ref_state(lib, 120)
+    terms = rewards.tracking_terms(ref, ref)
+    assert set(terms) == set(rewards.TRACKING_TERMS) and len(terms) == 13
+    for name, value in terms.items():
+        assert float(value) == pytest.approx(1.0, abs=1e-5), name
+    _, weighted = rewards.combine(w, terms, {}, 0.02)
+    for name in rewards.TRACKING_TERMS:
+        assert float(weighted[name]) == pytest.approx(getattr(w, name), rel=1e-5)
+
+    def offset(kind, eps):
+        s = ref
+        if kind == "pos":  # move every body but the pelvis
+            s = s.replace(body_pos=s.body_pos.at[1:, 0].add(eps))
+        elif kind == "rot":  # tilt the whole robot about x around the pelvis
+            q = jnp.array([np.cos(eps / 2), np.sin(eps / 2), 0, 0])
+            s = s.replace(body_quat=jax.vmap(lambda b: rewards.quat.mul(q, b))(s.body_quat))
+        elif kind == "vel":
+            s = s.replace(body_lin_vel=s.body_lin_vel + eps, body_ang_vel=s.body_ang_vel + eps)
+        elif kind == "joint":
+            s = s.replace(joint_pos=s.joint_pos + eps, joint_vel=s.joint_vel + eps)
+        elif kind == "height":
+            s = s.replace(body_pos=s.body_pos.at[:, 2].add(eps))
+        return rewards.tracking_terms(s, ref)
+
+    affected = {"pos": ["upper_body_pos", "lower_body_pos", "foot_pos"], "rot": ["body_rot", "roll_pitch"],
+                "vel": ["body_lin_vel", "body_ang_vel", "root_lin_vel", "root_ang_vel"],
+                "joint": ["joint_pos", "joint_vel"], "height": ["root_height", "foot_height"]}
+    for kind, names in affected.items():
+        series = [offset(kind, eps) for eps in (0.0, 0.02, 0.05, 0.1, 0.2, 0.4)]
+        for name in names:
+            values = [float(s[name]) for s in series]
+            assert all(a > b for a, b in zip(values, values[1:], strict=False)), (name, values)
+
+
+def test_penalties_are_zero_at_rest(lib):
+    ref = _ref_state(lib, 0)
+    rest = ref.replace(body_lin_vel=jnp.zeros_like(ref.body_lin_vel),
+                       body_ang_vel=jnp.zeros_like(ref.body_ang_vel),
+                       joint_pos=jnp.asarray(robot.DEFAULT_JOINT_POS, jnp.float32),
+                       joint_vel=jnp.zeros(29))
+    a = jnp.zeros(29)
+    pen = rewards.penalty_terms(rest, action=a, prev_action=a, torque_sq=jnp.zeros(()),
+                                prev_joint_vel=jnp.zeros(29), dt=0.02,
+                                foot_contact=jnp.array([True, True]),
+                                self_contacts=jnp.zeros(4, bool), terminated=jnp.array(False))
+    assert set(pen) == set(rewards.PENALTY_TERMS) and len(pen) == 9
+    for name, value in pen.items():
+        assert float(value) == 0.0, name
+    moving = rest.replace(joint_vel=jnp.full(29, 40.0))
+    pen = rewards.penalty_terms(moving, action=a + 0.1, prev_action=a, torque_sq=jnp.ones(()),
+                                prev_joint_vel=jnp.zeros(29), dt=0.02,
+                                foot_contact=jnp.array([True, False]),
+                                self_contacts=jnp.array([True, False, False, False]),
+                                terminated=jnp.array(True))
+    for name in ("action_rate", "torque", "joint_vel_limit", "self_collision", "termination",
+                 "joint_smoothness"):
+        assert float(pen[name]) > 0, name
+
+
+# ------------------------------------------------------------------ observations
+
+def _rot_inv(q, v):
+    w, x, y, z = q
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    return R.T @ v
+
+
+def test_reference_frame_equals_a_hand_computation(lib):
+    t = 77
+    q = np.asarray(lib.body_quat_w[t, 0], np.float64)
+    expected = np.concatenate([
+        _rot_inv(q, [0, 0, -1.0]), _rot_inv(q, lib.body_lin_vel_w[t, 0]),
+        _rot_inv(q, lib.body_ang_vel_w[t, 0]), lib.joint_pos[t], lib.joint_vel[t],
+        [lib.root_pos[t, 2]], lib.body_pos_w[t, robot.FEET, 2]])
+    m = np.asarray(observations.reference_frames(jax.device_put(lib), jnp.asarray(t)))
+    assert m.shape == (70,)
+    np.testing.assert_allclose(m, expected, atol=1e-5)
+    # yaw rate 0.2 rad/s about world z, seen in an upright pelvis frame: (0, 0, 0.2)
+    np.testing.assert_allclose(m[6:9], [0, 0, 0.2], atol=1e-4)
+
+
+def test_history_clamps_at_clip_start_and_future_at_clip_end(lib):
+    s = int(lib.clip_start[1])
+    e = s + int(lib.clip_length[1]) - 1
+    np.testing.assert_array_equal(library.history_indices(lib, s + 3), [s, s, s, s + 2, s + 3])
+    np.testing.assert_array_equal(library.future_indices(lib, e - 4), [e, e, e])
+    np.testing.assert_array_equal(library.future_indices(lib, e - 12), [e - 7, e - 2, e])
+
+
+# ------------------------------------------------------------------ terminations
+
+def test_body_shoulder_and_nan_terminations(lib):
+    ref = _ref_state(lib, 30)
+    q, v = jnp.zeros(36), jnp.zeros(35)
+    hand = robot.body_index("left_wrist_yaw_link")
+
+    def fails(state, qpos=q):
+        out = terminations.failure(state, ref, qpos, v)
+        return {k: bool(x) for k, x in out.items()}
+
+    for dist, expect in ((0.4, False), (0.6, True)):
+        moved = ref.replace(body_pos=ref.body_pos.at[hand, 1].add(dist))
+        assert fails(moved)["body"] is expect
+    shoulders = jnp.asarray(robot.SHOULDERS)
+    for dz, expect in ((0.25, False), (0.35, True)):
+        # everything moves up together: pelvis-frame positions unchanged, heights not
+        up = ref.replace(body_pos=ref.body_pos.at[:, 2].add(dz))
+        out = fails(up)
+        assert out["shoulder"] is expect and out["body"] is False
+    assert fails(ref)["nan"] is False
+    assert fails(ref, q.at[9].set(jnp.nan))["nan"] is True
+    assert shoulders.shape == (2,)
+
+
+# ------------------------------------------------------------------ randomisation
+
+def test_randomised_parameters_in_range_differ_across_envs_and_change_at_reset(env, lib, jitted):
+    reset, step = jitted
+    params = env.default_params(lib)
+    dlib = lib.to_device()
+    s = reset(params, dlib, jax.random.PRNGKey(3))
+    r = params.ranges
+    d = jax.tree_util.tree_map(np.asarray, s.domain)
+    for value, (lo, hi) in ((d.friction, r.friction), (d.frictionloss, r.frictionloss),
+                            (d.armature, r.armature), (d.torso_com, r.torso_com),
+                            (d.torso_mass, r.torso_mass)):
+        assert value.min() >= lo and value.max() <= hi
+        flat = value.reshape(NUM_ENVS, -1)
+        assert len({tuple(row) for row in flat.round(6)}) == NUM_ENVS  # every env its own
+    # initial joint offsets within +-0.02 of the reference
+    ref_q = lib.joint_pos[np.asarray(s.frame)]
+    off = np.asarray(s.data.qpos[:, 7:]) - ref_q
+    assert np.abs(off).max() <= 0.02 + 1e-6 and np.abs(off).max() > 0.005
+    # force a failure on every step: each env resets and draws new parameters
+    always_fail = params.replace(body_threshold=jnp.float32(-1.0))
+    s2 = step(always_fail, dlib, s, jnp.zeros((NUM_ENVS, 29)))
+    assert np.asarray(s2.terminated).all()
+    assert (np.asarray(s2.domain.friction) != d.friction).all()
+    assert (np.asarray(s2.step_count) == 0).all()
+
+
+def test_curriculum_samples_in_the_formula_ratio():
+    seg_seconds = jnp.array([10.0, 10.0, 5.0])
+    cur = curriculum.init(3)
+    # segment 1 failed in 20 % of its episodes (EMA rate 1 from 0 -> 20 % with ema=1)
+    cur = curriculum.update(cur, jnp.array([1, 1, 1, 1, 1, 0, 2]),
+                            jnp.ones(7, bool), jnp.array([1, 0, 0, 0, 0, 0, 0], bool), ema=1.0)
+    np.testing.assert_allclose(cur.failure_rate, [0.0, 20.0, 0.0])
+    w = np.asarray(curriculum.weights(cur, seg_seconds))
+    np.testing.assert_allclose(w, [10.0, 10.0 * (1 + min(0.6 * 20, 19)), 5.0])
+    keys = jax.random.split(jax.random.PRNGKey(0), 200_000)
+    draws = np.asarray(jax.vmap(curriculum.sample, in_axes=(0, None))(
+        keys, curriculum.log_weights(cur, seg_seconds)))
+    share = np.bincount(draws, minlength=3) / len(draws)
+    np.testing.assert_allclose(share, w / w.sum(), atol=0.005)
+    # the cap: a 100 % failure rate weighs 20x, not 61x
+    cap = curriculum.update(curriculum.init(1), jnp.array([0]), jnp.array([True]),
+                            jnp.array([True]), ema=1.0)
+    assert float(curriculum.weights(cap, jnp.array([1.0]))[0]) == pytest.approx(20.0)
+
+
+# ------------------------------------------------------------------ rollouts
+
+def test_pushes_come_at_the_sampled_intervals(env, lib, jitted):
+    reset, step = jitted
+    lo, hi = 0.1, 0.3  # short intervals so the test needs few steps; the logic is the same
+    params = env.default_params(lib)
+    params = params.replace(ranges=params.ranges.replace(push_interval=(lo, hi)),
+                            body_threshold=jnp.float32(10.0), shoulder_threshold=jnp.float32(10.0))
+    dlib = lib.to_device()
+    s = reset(params, dlib, jax.random.PRNGKey(5))
+    pushes = []
+    for _ in range(60):
+        s = step(params, dlib, s, jnp.zeros((NUM_ENVS, 29)))
+        pushes.append(np.asarray(s.metrics["push"]) * ~np.asarray(s.done))
+    pushes = np.array(pushes)  # (steps, envs)
+    for e in range(NUM_ENVS):
+        times = np.flatnonzero(pushes[:, e]) * env.dt
+        assert len(times) >= 3
+        gaps = np.diff(times)
+        assert (gaps >= lo - 1e-6).all() and (gaps <= hi + env.dt + 1e-6).all(), gaps
+
+
+def test_push_kicks_have_the_sampled_speed():
+    ranges = randomization.RandomizationRanges()
+    keys = jax.random.split(jax.random.PRNGKey(0), 2000)
+    kicks = np.asarray(jax.vmap(randomization.push_velocity, in_axes=(0, None))(keys, ranges))
+    speed = np.linalg.norm(kicks[:, :2], axis=1)
+    assert speed.min() >= 0.1 and speed.max() <= 1.0 and (kicks[:, 2] == 0).all()
+    angles = np.arctan2(kicks[:, 1], kicks[:, 0])
+    assert np.histogram(angles, bins=4, range=(-np.pi, np.pi))[0].min() > 400
+
+
+def test_100_random_steps_no_nan_resets_happen_metrics_finite(env, lib, jitted):
+    reset, step = jitted
+    params = env.default_params(lib)
+    dlib = lib.to_device()
+    s = reset(params, dlib, jax.random.PRNGKey(0))
+    key = jax.random.PRNGKey(1)
+    ended = 0
+    for _ in range(100):
+        key, k = jax.random.split(key)
+        s = step(params, dlib, s, 0.3 * jax.random.normal(k, (NUM_ENVS, 29)))
+        ended += int(np.asarray(s.done).sum())
+        assert np.isfinite(np.asarray(s.data.qpos)).all()
+        assert np.isfinite(np.asarray(s.obs.critic)).all() and np.isfinite(np.asarray(s.reward)).all()
+        for name, value in s.metrics.items():
+            assert np.isfinite(np.asarray(value)).all(), name
+    assert ended > 0  # random actions fail episodes and segments end: resets happen
+    assert s.obs.proprio.shape == (NUM_ENVS, 96) and s.obs.ref.shape == (NUM_ENVS, 70)
+    assert s.obs.history.shape == (NUM_ENVS, 5, 70) and s.obs.future.shape == (NUM_ENVS, 3, 70)
+    # the env keeps tracking the segment it started: frames stay inside their segment
+    start = np.asarray(dlib.seg_start)[np.asarray(s.segment)]
+    assert (np.asarray(s.frame) >= start).all() and (np.asarray(s.frame) <= np.asarray(s.segment_end)).all()
+
+
+def test_standing_still_on_the_reference_gives_high_tracking_reward(env, lib, jitted):
+    """Zero residual on a slow clip, noise and randomisation off: the episode survives a while
+    and the tracking part of the reward is a large share of its maximum."""
+    reset, step = jitted
+    params = env.default_params(lib).replace(noise_scale=jnp.float32(0.0),
+                                             randomize_scale=jnp.float32(0.0),
+                                             push_scale=jnp.float32(0.0))
+    s = reset(params, lib.to_device(), jax.random.PRNGKey(2))
+    s = step(params, lib.to_device(), s, jnp.zeros((NUM_ENVS, 29)))
+    track = sum(np.asarray(s.metrics["reward/" + k]) for k in rewards.TRACKING_TERMS)
+    best = sum(getattr(rewards.RewardWeights(), k) for k in rewards.TRACKING_TERMS)
+    assert (track > 0.5 * best).all(), track / best
