@@ -31,7 +31,7 @@ lint:
 	$(BIN)/ruff check src tests bench experiments
 
 bench:
-	$(BIN)/python bench/physics.py --num-envs 8 32 --steps 50
+	$(BIN)/python -m telegate_jax.envs.bench --num-envs 8 32 --steps 20 --motions ../shared/motions/g1_moves/csv/M_ShortMove14.csv --fps 60
 
 # The main job on the embedded default: build the synthetic library, check it, picture it.
 demo:

@@ -299,8 +299,13 @@ class TrackingEnv:
         # auto-reset: a fresh episode wherever this one ended
         r_data, r_obs, r_seg, r_frame, r_end, r_domain, r_timer = self._initial(
             params, library, k_reset)
+        # mjx.step recomputes every derived field from qpos/qvel, so a reset only needs to
+        # swap those (and the solver warm start); selecting the whole Data would move far
+        # more memory than the reset is worth
+        reset_data = data.replace(qpos=r_data.qpos, qvel=r_data.qvel,
+                                  qacc_warmstart=jnp.zeros_like(data.qacc_warmstart))
         fresh = continuing.replace(
-            data=r_data, obs=r_obs, frame=r_frame, segment=r_seg, segment_end=r_end,
+            data=reset_data, obs=r_obs, frame=r_frame, segment=r_seg, segment_end=r_end,
             step_count=jnp.zeros((), jnp.int32), prev_action=jnp.zeros_like(action),
             prev_target=library.joint_pos[r_frame], prev_joint_vel=library.joint_vel[r_frame],
             push_timer=r_timer, domain=r_domain)
