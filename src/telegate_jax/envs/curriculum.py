@@ -27,13 +27,16 @@ def init(num_segments: int) -> CurriculumState:
     return CurriculumState(z, z, z)
 
 
-def update(state: CurriculumState, segment, ended, failed, ema=0.1) -> CurriculumState:
-    """Fold a batch of episode ends into the EMA. Arrays of any shape (envs x steps)."""
+def update(state: CurriculumState, segment, ended, failed, ema=0.1, axis_name=None) -> CurriculumState:
+    """Fold a batch of episode ends into the EMA. Arrays of any shape (envs x steps);
+    with `axis_name` the counts of all devices are summed first."""
     seg = segment.reshape(-1)
     ended = ended.reshape(-1).astype(jnp.float32)
     failed = failed.reshape(-1).astype(jnp.float32) * ended
     n = jnp.zeros_like(state.episodes).at[seg].add(ended)
     k = jnp.zeros_like(state.episodes).at[seg].add(failed)
+    if axis_name is not None:
+        n, k = jax.lax.psum(n, axis_name), jax.lax.psum(k, axis_name)
     batch_rate = 100.0 * k / jnp.maximum(n, 1.0)
     rate = jnp.where(n > 0, (1 - ema) * state.failure_rate + ema * batch_rate, state.failure_rate)
     return CurriculumState(rate, state.episodes + n, state.failures + k)

@@ -1,0 +1,50 @@
+"""Actor and critic MLPs (paper appendix): hidden (512, 512, 256, 256, 128), ReLU.
+
+The actor maps (o_t, m_t, z_t) to the mean of a diagonal Gaussian over the 29 residual
+actions, tanh(.) * alpha; its log standard deviation is a free parameter vector
+(state-independent), initialised at log(init_std). The critic maps the privileged
+observation to a scalar value.
+"""
+
+from __future__ import annotations
+
+import flax.linen as nn
+import jax.numpy as jnp
+
+HIDDEN = (512, 512, 256, 256, 128)
+
+
+class MLP(nn.Module):
+    hidden: tuple = HIDDEN
+    out_dim: int = 1
+    out_scale: float = 1.0  # small initial outputs keep early residuals near zero
+
+    @nn.compact
+    def __call__(self, x):
+        for width in self.hidden:
+            x = nn.relu(nn.Dense(width)(x))
+        init = nn.initializers.variance_scaling(self.out_scale, "fan_in", "truncated_normal")
+        return nn.Dense(self.out_dim, kernel_init=init)(x)
+
+
+class Actor(nn.Module):
+    action_dim: int = 29
+    alpha: float = 1.0
+    init_std: float = 0.3
+    hidden: tuple = HIDDEN
+
+    @nn.compact
+    def __call__(self, proprio, ref, z):
+        x = jnp.concatenate([proprio, ref, z], axis=-1)
+        mean = jnp.tanh(MLP(self.hidden, self.action_dim, out_scale=0.01)(x)) * self.alpha
+        log_std = self.param("log_std", nn.initializers.constant(jnp.log(self.init_std)),
+                             (self.action_dim,))
+        return mean, jnp.broadcast_to(log_std, mean.shape)
+
+
+class Critic(nn.Module):
+    hidden: tuple = HIDDEN
+
+    @nn.compact
+    def __call__(self, critic_obs):
+        return MLP(self.hidden, 1)(critic_obs)[..., 0]

@@ -1,0 +1,111 @@
+"""Transformer VAE motion prior: the last 5 reference frames -> a latent guess of the future.
+
+Encoder E_phi (paper Table "VAE"): each history frame m (70) is projected to d_model 256,
+a learned [CLS] token is prepended, learned position embeddings are added, 3 pre-LN
+Transformer encoder layers (8 heads, feed-forward 512) run over the 6 tokens, and the
+[CLS] output goes through an MLP to (mu, log sigma) in R^32.
+
+Decoder D_psi: z -> MLP -> 3 tokens of width 256 (+ position embeddings) -> 3 Transformer
+layers -> per-token linear head -> the 3 future frames m_{t+5}, m_{t+10}, m_{t+20}.
+
+Inputs and targets are the *normalised* reference frames (the trainer's running
+normaliser), so the reconstruction MSE weighs every feature alike.
+
+Losses (per sample): recon = mean over the 3 x 70 entries of (pred - target)^2;
+KL(N(mu, sigma^2) || N(0, I)) = 0.5 * sum_d (mu^2 + sigma^2 - 1 - 2 log sigma).
+"""
+
+from __future__ import annotations
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+LATENT_DIM = 32
+LOG_SIGMA_MIN, LOG_SIGMA_MAX = -5.0, 2.0
+
+
+class TransformerLayer(nn.Module):
+    d_model: int = 256
+    num_heads: int = 8
+    ff_dim: int = 512
+
+    @nn.compact
+    def __call__(self, x):
+        h = nn.LayerNorm()(x)
+        x = x + nn.MultiHeadDotProductAttention(num_heads=self.num_heads, qkv_features=self.d_model)(h, h)
+        h = nn.LayerNorm()(x)
+        h = nn.Dense(self.d_model)(nn.gelu(nn.Dense(self.ff_dim)(h)))
+        return x + h
+
+
+class Encoder(nn.Module):
+    d_model: int = 256
+    num_heads: int = 8
+    ff_dim: int = 512
+    num_layers: int = 3
+    latent_dim: int = LATENT_DIM
+
+    @nn.compact
+    def __call__(self, history):  # (..., 5, 70)
+        tokens = nn.Dense(self.d_model)(history)
+        cls = self.param("cls", nn.initializers.normal(0.02), (self.d_model,))
+        cls = jnp.broadcast_to(cls, tokens.shape[:-2] + (1, self.d_model))
+        x = jnp.concatenate([cls, tokens], axis=-2)
+        pos = self.param("pos", nn.initializers.normal(0.02), x.shape[-2:])
+        x = x + pos
+        for _ in range(self.num_layers):
+            x = TransformerLayer(self.d_model, self.num_heads, self.ff_dim)(x)
+        h = nn.LayerNorm()(x[..., 0, :])
+        h = nn.relu(nn.Dense(self.d_model)(h))
+        mu = nn.Dense(self.latent_dim)(h)
+        log_sigma = nn.Dense(self.latent_dim, kernel_init=nn.initializers.zeros,
+                             bias_init=nn.initializers.constant(-1.0))(h)
+        return mu, jnp.clip(log_sigma, LOG_SIGMA_MIN, LOG_SIGMA_MAX)
+
+
+class Decoder(nn.Module):
+    d_model: int = 256
+    num_heads: int = 8
+    ff_dim: int = 512
+    num_layers: int = 3
+    num_future: int = 3
+    frame_dim: int = 70
+
+    @nn.compact
+    def __call__(self, z):  # (..., 32)
+        h = nn.relu(nn.Dense(self.d_model)(z))
+        x = nn.Dense(self.num_future * self.d_model)(h)
+        x = x.reshape(z.shape[:-1] + (self.num_future, self.d_model))
+        x = x + self.param("pos", nn.initializers.normal(0.02), (self.num_future, self.d_model))
+        for _ in range(self.num_layers):
+            x = TransformerLayer(self.d_model, self.num_heads, self.ff_dim)(x)
+        return nn.Dense(self.frame_dim)(nn.LayerNorm()(x))
+
+
+class VAE(nn.Module):
+    encoder: Encoder = Encoder()
+    decoder: Decoder = Decoder()
+
+    def __call__(self, history, eps):
+        mu, log_sigma = self.encoder(history)
+        z = mu + jnp.exp(log_sigma) * eps
+        return mu, log_sigma, z, self.decoder(z)
+
+    def encode(self, history):
+        return self.encoder(history)
+
+    def decode(self, z):
+        return self.decoder(z)
+
+
+def kl_divergence(mu, log_sigma):
+    return 0.5 * jnp.sum(mu**2 + jnp.exp(2 * log_sigma) - 1.0 - 2 * log_sigma, axis=-1)
+
+
+def reconstruction_loss(pred, target):
+    return jnp.mean((pred - target) ** 2, axis=(-2, -1))
+
+
+def sample_eps(key, shape):
+    return jax.random.normal(key, shape + (LATENT_DIM,))

@@ -1,0 +1,192 @@
+"""The host-side training loop: build, resume, update, log, checkpoint, stop cleanly.
+
+Logs go to RUN/metrics.csv (one row per update), RUN/tb/ (TensorBoard) and the console
+(a progress line with env steps/s and ETA). Checkpoints every `checkpoint_every`
+updates and at the end; Ctrl-C finishes the update in flight, saves and exits; a
+non-finite loss or parameter stops the run with `TrainingDiverged` without saving, so
+the last good checkpoint stays intact.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from telegate_jax.envs import curriculum
+from telegate_jax.ppo import checkpoint as ckpt
+from telegate_jax.ppo import train
+
+
+class TrainingDiverged(RuntimeError):
+    pass
+
+
+def init_state(env, agent, cfg, env_params, library, mesh, compiled=None) -> train.TrainState:
+    key = jax.random.PRNGKey(cfg.seed)
+    k_env, k_pol, k_agent, k_train = jax.random.split(key, 4)
+    n = cfg.num_envs
+    if n % (mesh.size * 1) != 0:
+        raise ValueError(f"num_envs={n} must divide evenly over {mesh.size} devices")
+    if (n // mesh.size) * cfg.unroll_length % cfg.num_minibatches != 0:
+        raise ValueError(f"per-device batch {(n // mesh.size) * cfg.unroll_length} must divide into "
+                         f"{cfg.num_minibatches} minibatches")
+    compiled = {} if compiled is None else compiled
+    reset_key = ("reset", id(env), id(agent), n)
+    if reset_key not in compiled:
+        compiled[reset_key] = (jax.jit(lambda p, L, k: env.reset_batch(p, L, k, n)),
+                               jax.jit(agent.update_normalizer))
+    reset, update_normalizer = compiled[reset_key]
+    env_state = reset(env_params, library, k_env)
+    obs0 = jax.tree_util.tree_map(lambda x: x[:1], env_state.obs)
+    params = agent.init(k_agent, obs0)
+    optimizer = train.make_optimizer(cfg)
+    # seed the statistics with every env's first observation: a fresh normaliser (std ~0)
+    # would blow the first update's inputs up to the clip value
+    normalizer = update_normalizer(agent.init_normalizer(obs0), env_state.obs)
+    ts = train.TrainState(
+        params=params, opt_state=optimizer.init(params), normalizer=normalizer,
+        curriculum=curriculum.init(library.num_segments), env_state=env_state,
+        policy_keys=jax.random.split(k_pol, n), key=k_train, update=jnp.zeros((), jnp.int32))
+    return train.shard_state(ts, mesh)
+
+
+def _finite(tree) -> bool:
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)
+              if jnp.issubdtype(x.dtype, jnp.floating)]
+    return bool(jnp.all(jnp.stack(leaves)))
+
+
+class Logger:
+    def __init__(self, run_dir: Path, use_tensorboard=True):
+        self.path = run_dir / "metrics.csv"
+        self.fields = None
+        self.tb = None
+        if use_tensorboard:
+            try:
+                from tensorboardX import SummaryWriter
+
+                self.tb = SummaryWriter(str(run_dir / "tb"))
+            except ImportError:  # optional
+                self.tb = None
+
+    def write(self, row: dict):
+        if self.fields is None:
+            self.fields = list(row)
+            if self.path.exists():  # resumed: keep the header that is there
+                with open(self.path) as f:
+                    header = f.readline().strip().split(",")
+                self.fields = header if header and header[0] else self.fields
+            else:
+                with open(self.path, "w", newline="") as f:
+                    csv.writer(f).writerow(self.fields)
+        with open(self.path, "a", newline="") as f:
+            csv.writer(f).writerow([row.get(k, "") for k in self.fields])
+        if self.tb is not None:
+            for k, v in row.items():
+                if k not in ("update", "env_steps"):
+                    self.tb.add_scalar(k, v, row["env_steps"])
+            self.tb.flush()
+
+    def close(self):
+        if self.tb is not None:
+            self.tb.close()
+
+
+def _progress(update, total, env_steps, rate, start_update, elapsed, metrics):
+    done = update - start_update
+    eta = elapsed / max(done, 1) * (total - update)
+    bar = "#" * int(20 * update / max(total, 1))
+    return (f"\r[{bar:<20}] update {update}/{total}  {env_steps / 1e6:7.2f}M steps  "
+            f"{rate:9.0f} steps/s  eta {eta / 60:6.1f} min  reward {metrics['rollout/reward']:+.3f}  "
+            f"ep len {metrics['rollout/episode_length']:6.1f}  "
+            f"body err {metrics.get('error/body_pos', float('nan')) * 100:5.1f} cm")
+
+
+def run(cfg, env, agent, library, run_dir, *, resume=False, mesh=None, quiet=False,
+        compiled: dict | None = None):
+    """Train for `cfg.num_updates` updates (counting any resumed ones).
+
+    Returns (summary dict, final TrainState). `compiled`, a dict the caller keeps, lets
+    several runs with the same env, agent, config and mesh share one compiled update."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    mesh = mesh or train.make_mesh()
+    env_params = env.default_params(library)
+    dlib = library.to_device()
+    ts = init_state(env, agent, cfg, env_params, dlib, mesh, compiled)
+    checkpointer = ckpt.Checkpointer(run_dir, cfg.get("keep_checkpoints", 3))
+    if resume:
+        ts = train.shard_state(checkpointer.restore(ts, env.template), mesh)
+    elif checkpointer.latest() is not None:
+        raise FileExistsError(f"{run_dir}: holds checkpoints; pass --resume or another --run-dir")
+    (run_dir / "config.json").write_text(cfg.to_json_best_effort(indent=2))
+    shape_cfg = cfg.copy_and_resolve_references()
+    for field in ("num_updates", "checkpoint_every", "keep_checkpoints", "tensorboard", "name"):
+        if field in shape_cfg:
+            shape_cfg[field] = None  # host-side settings: no effect on the compiled update
+    key = (id(env), id(agent), tuple(d.id for d in mesh.devices.flat),
+           shape_cfg.to_json_best_effort(sort_keys=True))
+    if compiled is not None and key in compiled:
+        update_fn = compiled[key]
+    else:
+        update_fn = train.compile_update(env, agent, cfg, train.make_optimizer(cfg), mesh, ts)
+        if compiled is not None:
+            compiled[key] = update_fn
+    logger = Logger(run_dir, cfg.get("tensorboard", True))
+    steps_per_update = cfg.num_envs * cfg.unroll_length
+    stop = {"flag": False}
+    previous = signal.signal(signal.SIGINT, lambda *_: stop.__setitem__("flag", True))
+    start_update = int(ts.update)
+    t_start = time.monotonic()
+    last_saved = start_update
+    compile_s = None
+    metrics = {}
+    try:
+        while int(ts.update) < cfg.num_updates and not stop["flag"]:
+            t0 = time.monotonic()
+            new_ts, m = update_fn(ts, env_params, dlib)
+            m = jax.device_get(m)
+            if not np.isfinite(m["loss/total"]) or not _finite(new_ts.params):
+                raise TrainingDiverged(
+                    f"non-finite loss or parameters at update {int(ts.update) + 1}; last good "
+                    f"checkpoint: {checkpointer.latest()} in {checkpointer.directory}")
+            ts = new_ts
+            dt = time.monotonic() - t0
+            if compile_s is None:
+                compile_s = dt
+            u = int(ts.update)
+            metrics = {"update": u, "env_steps": u * steps_per_update,
+                       "time/update_s": dt, "time/steps_per_s": steps_per_update / dt,
+                       **{k: float(v) for k, v in m.items()}}
+            logger.write(metrics)
+            if not quiet:
+                sys.stderr.write(_progress(u, cfg.num_updates, u * steps_per_update,
+                                           steps_per_update / dt, start_update,
+                                           time.monotonic() - t_start, metrics))
+                sys.stderr.flush()
+            if cfg.checkpoint_every and u % cfg.checkpoint_every == 0:
+                checkpointer.save(u, ts)
+                last_saved = u
+        if int(ts.update) != last_saved:
+            checkpointer.save(int(ts.update), ts)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        logger.close()
+        checkpointer.close()
+        if not quiet:
+            sys.stderr.write("\n")
+    summary = {"updates": int(ts.update), "env_steps": int(ts.update) * steps_per_update,
+               "interrupted": stop["flag"], "first_update_s": compile_s,
+               "wall_s": time.monotonic() - t_start, "run_dir": str(run_dir),
+               "checkpoint": str(checkpointer.directory / str(int(ts.update))),
+               "final": {k: v for k, v in metrics.items()}}
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary, ts

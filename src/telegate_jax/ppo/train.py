@@ -1,0 +1,205 @@
+"""PPO over the tracking env: one training update is a pure function of `TrainState`.
+
+    update(ts, env_params, library) -> (ts, metrics)
+      1. rollout: `unroll_length` env steps under `lax.scan`, storing observations, the
+         agent's sampling extras (the VAE's eps), actions, log-probs, rewards, flags and
+         the values V(s_t) and V(final state) for bootstrapping;
+      2. GAE (losses.compute_gae) with truncation bootstrapping;
+      3. `update_epochs` x `num_minibatches` Adam steps on PPO + the agent's auxiliary
+         loss, gradients clipped to a global norm;
+      4. observation statistics and the segment curriculum updated from the rollout.
+    The normaliser used in steps 1-3 is the one from before the rollout, so the PPO ratio
+    starts at exactly 1; its update takes effect from the next rollout.
+
+Data parallel. The update runs under `jax.shard_map` over a 1-D mesh of all devices
+(axis "data"): envs and their keys are split across devices, parameters, optimiser,
+normaliser and curriculum are replicated, gradients and statistics are averaged/summed
+with `pmean`/`psum`. On one device the mesh has one entry and the code is the same.
+Every random draw of the rollout is keyed per env, so the same seed gives the same
+rollout on any number of devices. Multi-host: call `jax.distributed.initialize()` before
+building the trainer; `jax.devices()` then spans all hosts and the mesh with it (each
+host feeds its local shard; not exercised by the tests).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from telegate_jax.envs import curriculum
+from telegate_jax.envs.rewards import TRACKING_TERMS as _TRACKING
+from telegate_jax.ppo import losses
+
+AXIS = "data"
+
+
+@struct.dataclass
+class TrainState:
+    params: Any
+    opt_state: Any
+    normalizer: Any
+    curriculum: curriculum.CurriculumState
+    env_state: Any
+    policy_keys: jax.Array   # (num_envs, 2): one key per env, sharded with the envs
+    key: jax.Array           # replicated
+    update: jax.Array        # () int32
+
+
+@struct.dataclass
+class Transition:
+    obs: Any
+    extras: Any
+    action: jax.Array
+    logp: jax.Array
+    reward: jax.Array
+    terminated: jax.Array
+    truncated: jax.Array
+    value: jax.Array
+    bootstrap: jax.Array
+    segment: jax.Array
+    metrics: Any
+
+
+def make_optimizer(cfg):
+    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.learning_rate))
+
+
+def _split_per_env(keys):
+    pair = jax.vmap(jax.random.split)(keys)
+    return pair[:, 0], pair[:, 1]
+
+
+def rollout(env, agent, params, norm, env_params, library, env_state, policy_keys, length):
+    def step(carry, _):
+        state, keys = carry
+        keys, k_act = _split_per_env(keys)
+        action, extras, logp = jax.vmap(agent.sample, in_axes=(None, None, 0, 0))(
+            params, norm, state.obs, k_act)
+        nxt = env.step_batch(env_params, library, state, action)
+        value = agent.value(params, norm, state.obs.critic)
+        bootstrap = agent.value(params, norm, nxt.final_critic)
+        tr = Transition(obs=state.obs, extras=extras, action=action, logp=logp,
+                        reward=nxt.reward, terminated=nxt.terminated, truncated=nxt.truncated,
+                        value=value, bootstrap=bootstrap, segment=state.segment,
+                        metrics=nxt.metrics)
+        return (nxt, keys), tr
+
+    (env_state, policy_keys), traj = jax.lax.scan(step, (env_state, policy_keys), None, length=length)
+    return env_state, policy_keys, traj
+
+
+def _loss(agent, cfg, params, norm, batch):
+    logp, entropy, aux, aux_metrics = agent.evaluate(params, norm, batch["obs"], batch["extras"],
+                                                     batch["action"])
+    values = agent.value(params, norm, batch["obs"].critic)
+    ppo_loss, metrics = losses.ppo_terms(
+        logp, batch["logp"], batch["advantages"], values, batch["returns"], entropy,
+        clip=cfg.clip_epsilon, value_coef=cfg.value_coef, entropy_coef=cfg.entropy_coef)
+    total = ppo_loss + aux
+    return total, {**metrics, **aux_metrics, "loss/total": total}
+
+
+def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
+    """The per-device update; wrap with `shard_map` (see `Trainer`)."""
+    T, M = cfg.unroll_length, cfg.num_minibatches
+    loss_and_grad = jax.value_and_grad(partial(_loss, agent, cfg), has_aux=True)
+
+    def sgd_step(carry, batch):
+        params, opt_state = carry
+        (_, metrics), grads = loss_and_grad(params, batch["norm"], batch["data"])
+        grads = jax.lax.pmean(grads, axis_name)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        params = optax.apply_updates(params, updates)
+        metrics["opt/grad_norm"] = optax.global_norm(grads)
+        return (params, opt_state), metrics
+
+    def update(ts: TrainState, env_params, library):
+        env_params = env_params.replace(segment_log_weights=curriculum.log_weights(
+            ts.curriculum, jnp.asarray(library.seg_length, jnp.float32) / library.fps,
+            cfg.curriculum_gamma, cfg.curriculum_beta))
+        env_state, policy_keys, traj = rollout(env, agent, ts.params, ts.normalizer, env_params,
+                                               library, ts.env_state, ts.policy_keys, T)
+        adv, returns = losses.compute_gae(traj.reward, traj.value, traj.bootstrap,
+                                          traj.terminated, traj.truncated, cfg.gamma, cfg.gae_lambda)
+        data = {"obs": traj.obs, "extras": traj.extras, "action": traj.action, "logp": traj.logp,
+                "advantages": adv, "returns": returns}
+        n = T * traj.reward.shape[1]
+        flat = jax.tree_util.tree_map(lambda x: x.reshape((n,) + x.shape[2:]), data)
+        key, k_perm = jax.random.split(ts.key)
+        k_perm = jax.random.fold_in(k_perm, jax.lax.axis_index(axis_name))
+
+        def epoch(carry, k):
+            perm = jax.random.permutation(k, n)
+            mbs = jax.tree_util.tree_map(
+                lambda x: x[perm].reshape((M, n // M) + x.shape[1:]), flat)
+            norms = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (M,) + x.shape),
+                                           ts.normalizer)
+            return jax.lax.scan(sgd_step, carry, {"data": mbs, "norm": norms})
+
+        (params, opt_state), sgd_metrics = jax.lax.scan(
+            epoch, (ts.params, ts.opt_state), jax.random.split(k_perm, cfg.update_epochs))
+        normalizer = agent.update_normalizer(ts.normalizer, traj.obs, axis_name)
+        ended = traj.terminated | traj.truncated
+        cur = curriculum.update(ts.curriculum, traj.segment, ended, traj.terminated,
+                                cfg.curriculum_ema, axis_name)
+        metrics = {k: v.mean() for k, v in sgd_metrics.items()}
+        metrics.update(_rollout_metrics(traj, cur))
+        metrics = jax.lax.pmean(metrics, axis_name)
+        ts = TrainState(params=params, opt_state=opt_state, normalizer=normalizer, curriculum=cur,
+                        env_state=env_state, policy_keys=policy_keys, key=key, update=ts.update + 1)
+        return ts, metrics
+
+    return update
+
+
+def _rollout_metrics(traj: Transition, cur):
+    ended = traj.metrics["episode/ended"]
+    n_ended = jnp.maximum(ended.sum(), 1.0)
+    out = {"rollout/reward": traj.reward.mean(),
+           "rollout/episode_length": jnp.sum(traj.metrics["episode/length"] * ended) / n_ended,
+           "rollout/failure_rate": jnp.sum(traj.metrics["episode/failed"]) / n_ended,
+           "rollout/episodes_ended": ended.sum(),
+           "curriculum/mean_failure_pct": cur.failure_rate.mean(),
+           "curriculum/max_failure_pct": cur.failure_rate.max()}
+    for k, v in traj.metrics.items():
+        if k.startswith(("reward/", "error/", "term/")):
+            out[k] = v.mean()
+    out["rollout/tracking_reward"] = sum(v.mean() for k, v in traj.metrics.items()
+                                         if k.startswith("reward/") and k[7:] in _TRACKING)
+    return out
+
+
+# ---------------------------------------------------------------- sharding plumbing
+
+def make_mesh(devices=None) -> Mesh:
+    return Mesh(np.array(devices or jax.devices()), (AXIS,))
+
+
+def state_specs(ts: TrainState) -> TrainState:
+    """PartitionSpecs: env-indexed leaves split over devices, the rest replicated."""
+    return TrainState(params=P(), opt_state=P(), normalizer=P(), curriculum=P(),
+                      env_state=P(AXIS), policy_keys=P(AXIS), key=P(), update=P())
+
+
+def shard_state(ts: TrainState, mesh: Mesh) -> TrainState:
+    specs = state_specs(ts)
+    return jax.tree_util.tree_map(
+        lambda spec, sub: jax.tree_util.tree_map(
+            lambda x: jax.device_put(x, NamedSharding(mesh, spec)), sub),
+        specs, ts, is_leaf=lambda x: isinstance(x, P))
+
+
+def compile_update(env, agent, cfg, optimizer, mesh: Mesh, ts_example: TrainState):
+    update = make_update(env, agent, cfg, optimizer)
+    specs = state_specs(ts_example)
+    fn = jax.shard_map(update, mesh=mesh, in_specs=(specs, P(), P()),
+                       out_specs=(specs, P()), check_vma=False)
+    return jax.jit(fn)

@@ -1,0 +1,158 @@
+"""Expert agent (stage II): Gaussian residual policy + Transformer VAE prior + critic.
+
+How z enters the policy. At every rollout step the VAE encoder maps the (normalised)
+history M_t^- to (mu, log sigma); a standard normal `eps` is drawn and z = mu + sigma eps
+is fed to the actor together with (o_t, m_t). `eps` is stored with the transition. In
+the PPO update the log-probability of the stored action is recomputed with the *same*
+eps under the current parameters, so the policy is the deterministic map
+(o, m, M^-, eps) -> N(mean, std) and the ratio pi_new / pi_old is exact; the policy
+gradient reaches the encoder through mu and sigma (reparameterisation). The decoder
+reconstructs the normalised future M_t^+ from the same z (recon, weight 0.5) and the
+KL to N(0, I) is weighted 5e-4 -- all three losses reach the encoder. Deployment and
+evaluation use z = mu (eps = 0) and the actor's mean.
+
+`vae=False` gives the ablation without a prior (z is dropped, the actor sees (o, m)).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from telegate_jax.envs.observations import Observation
+from telegate_jax.nets import vae as vae_lib
+from telegate_jax.nets.policy import Actor, Critic
+from telegate_jax.ppo import losses
+from telegate_jax.ppo import normalizer as norm_lib
+
+
+class ExpertAgent:
+    def __init__(self, *, alpha=1.0, init_std=0.3, use_vae=True, recon_weight=0.5,
+                 kl_weight=5e-4, action_dim=29):
+        self.actor = Actor(action_dim=action_dim, alpha=alpha, init_std=init_std)
+        self.critic = Critic()
+        self.vae = vae_lib.VAE()
+        self.use_vae = use_vae
+        self.recon_weight, self.kl_weight = recon_weight, kl_weight
+        self.latent_dim = vae_lib.LATENT_DIM if use_vae else 0
+
+    # ------------------------------------------------------------ setup
+
+    def init(self, key, obs: Observation):
+        k1, k2, k3 = jax.random.split(key, 3)
+        z = jnp.zeros(obs.proprio.shape[:-1] + (self.latent_dim,))
+        params = {"actor": self.actor.init(k1, obs.proprio, obs.ref, z),
+                  "critic": self.critic.init(k2, obs.critic)}
+        if self.use_vae:
+            eps = jnp.zeros(obs.history.shape[:-2] + (vae_lib.LATENT_DIM,))
+            params["vae"] = self.vae.init(k3, obs.history, eps)
+        return params
+
+    @staticmethod
+    def init_normalizer(obs: Observation):
+        return {"proprio": norm_lib.init(obs.proprio.shape[-1]),
+                "ref": norm_lib.init(obs.ref.shape[-1]),
+                "critic": norm_lib.init(obs.critic.shape[-1])}
+
+    @staticmethod
+    def update_normalizer(norm, obs: Observation, axis_name=None):
+        return {"proprio": norm_lib.update(norm["proprio"], obs.proprio, axis_name),
+                # history frames are reference frames: they share m_t's statistics
+                "ref": norm_lib.update(norm["ref"], obs.history, axis_name),
+                "critic": norm_lib.update(norm["critic"], obs.critic, axis_name)}
+
+    # ------------------------------------------------------------ forward
+
+    def _forward(self, params, norm, obs: Observation, eps):
+        p = norm_lib.normalize(norm["proprio"], obs.proprio)
+        r = norm_lib.normalize(norm["ref"], obs.ref)
+        if self.use_vae:
+            hist = norm_lib.normalize(norm["ref"], obs.history)
+            mu, log_sigma, z, recon = self.vae.apply(params["vae"], hist, eps)
+        else:
+            mu = log_sigma = recon = None
+            z = jnp.zeros(p.shape[:-1] + (0,))
+        mean, log_std = self.actor.apply(params["actor"], p, r, z)
+        return mean, log_std, mu, log_sigma, recon
+
+    def latent(self, params, norm, obs: Observation):
+        """Deployment latent: the encoder's mean."""
+        hist = norm_lib.normalize(norm["ref"], obs.history)
+        return self.vae.apply(params["vae"], hist, method=vae_lib.VAE.encode)[0]
+
+    def sample(self, params, norm, obs: Observation, key):
+        """Rollout action: (action, extras to store, log-prob)."""
+        k_eps, k_act = jax.random.split(key)
+        batch = obs.proprio.shape[:-1]
+        eps = (vae_lib.sample_eps(k_eps, batch) if self.use_vae
+               else jnp.zeros(batch + (vae_lib.LATENT_DIM,)))
+        mean, log_std, *_ = self._forward(params, norm, obs, eps)
+        action = mean + jnp.exp(log_std) * jax.random.normal(k_act, mean.shape)
+        return action, {"eps": eps}, losses.gaussian_log_prob(action, mean, log_std)
+
+    def deterministic(self, params, norm, obs: Observation):
+        batch = obs.proprio.shape[:-1]
+        mean, *_ = self._forward(params, norm, obs, jnp.zeros(batch + (vae_lib.LATENT_DIM,)))
+        return mean
+
+    def evaluate(self, params, norm, obs: Observation, extras, action):
+        """(log-prob, entropy, weighted auxiliary loss, metrics) for the PPO update."""
+        mean, log_std, mu, log_sigma, recon = self._forward(params, norm, obs, extras["eps"])
+        logp = losses.gaussian_log_prob(action, mean, log_std)
+        entropy = losses.gaussian_entropy(log_std)
+        if not self.use_vae:
+            return logp, entropy, jnp.zeros(()), {}
+        target = norm_lib.normalize(norm["ref"], obs.future)
+        recon_loss = vae_lib.reconstruction_loss(recon, target).mean()
+        kl = vae_lib.kl_divergence(mu, log_sigma).mean()
+        aux = self.recon_weight * recon_loss + self.kl_weight * kl
+        return logp, entropy, aux, {"vae/recon": recon_loss, "vae/kl": kl,
+                                    "policy/std": jnp.exp(log_std).mean()}
+
+    def value(self, params, norm, critic_obs):
+        return self.critic.apply(params["critic"], norm_lib.normalize(norm["critic"], critic_obs))
+
+
+def expert_config(groups=("walk_run",), name="expert"):
+    """Stage-II training config with the paper's hyperparameters (appendix A)."""
+    import ml_collections
+
+    from telegate_jax.envs.tracking import default_config as env_config
+
+    c = ml_collections.ConfigDict()
+    c.name = name
+    c.stage = "expert"
+    c.groups = ",".join(groups)          # expert groups whose segments it trains on
+    c.seed = 0
+    c.num_envs = 32768
+    c.unroll_length = 20
+    c.num_updates = 2289                 # ~1.5 B env steps at 32768 envs x 20 steps
+    c.learning_rate = 3e-4
+    c.clip_epsilon = 0.2
+    c.gae_lambda = 0.95
+    c.gamma = 0.97
+    c.update_epochs = 4
+    c.num_minibatches = 32
+    c.max_grad_norm = 1.0
+    c.entropy_coef = 0.01
+    c.value_coef = 0.5
+    c.use_vae = True
+    c.recon_weight = 0.5
+    c.kl_weight = 5e-4
+    c.init_std = 0.3
+    c.curriculum_gamma = 0.6
+    c.curriculum_beta = 19.0
+    c.curriculum_ema = 0.1
+    c.checkpoint_every = 50
+    c.keep_checkpoints = 3
+    c.tensorboard = True
+    c.motions = ""                       # empty: the synthetic library
+    c.synth_minutes = 6.0
+    c.synth_seed = 0
+    c.env = env_config()
+    return c
+
+
+def make_agent(cfg) -> ExpertAgent:
+    return ExpertAgent(alpha=cfg.env.alpha, init_std=cfg.init_std, use_vae=cfg.use_vae,
+                       recon_weight=cfg.recon_weight, kl_weight=cfg.kl_weight)

@@ -1,0 +1,55 @@
+"""Run by tests/test_train.py in a subprocess with two fake CPU devices: one update on a
+2-device mesh must equal one update on 1 device with the same total batch."""
+
+import os
+import sys
+
+os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+sys.path.insert(0, os.path.dirname(__file__))
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import train_helpers  # noqa: E402
+
+from telegate_jax import jax_cache  # noqa: E402
+from telegate_jax.envs.tracking import TrackingEnv  # noqa: E402
+from telegate_jax.ppo import runner, train  # noqa: E402
+from telegate_jax.stages import expert  # noqa: E402
+
+
+def one_update(mesh, cfg, env, agent, lib):
+    params = env.default_params(lib)
+    ts = runner.init_state(env, agent, cfg, params, lib.to_device(), mesh)
+    fn = train.compile_update(env, agent, cfg, train.make_optimizer(cfg), mesh, ts)
+    ts, metrics = fn(ts, params, lib.to_device())
+    return jax.device_get(ts), jax.device_get(metrics)
+
+
+def main():
+    jax_cache.enable()
+    assert jax.device_count() == 2, jax.devices()
+    # one minibatch: the gradient is then the mean over the same samples on 1 or 2 devices
+    cfg = train_helpers.tiny_config(num_minibatches=1, update_epochs=2)
+    env, agent, lib = TrackingEnv(cfg.env), expert.make_agent(cfg), train_helpers.tiny_library()
+    one, m1 = one_update(train.make_mesh(jax.devices()[:1]), cfg, env, agent, lib)
+    two, m2 = one_update(train.make_mesh(jax.devices()), cfg, env, agent, lib)
+    worst = 0.0
+    leaves = jax.tree_util.tree_leaves
+    for a, b in zip(leaves(one.params), leaves(two.params), strict=True):
+        worst = max(worst, float(np.max(np.abs(a - b))))
+    np.testing.assert_array_equal(one.env_state.data.qpos, two.env_state.data.qpos)
+    for a, b in zip(leaves(one.normalizer), leaves(two.normalizer), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+    start = runner.init_state(env, agent, cfg, env.default_params(lib), lib.to_device(),
+                              train.make_mesh(jax.devices()[:1]))
+    moved = max(float(np.max(np.abs(a - b)))
+                for a, b in zip(leaves(one.params), leaves(start.params), strict=True))
+    print(f"max |param difference| 1 vs 2 devices: {worst:.3e}; update moved params by up to {moved:.3e}; "
+          f"loss {float(m1['loss/total']):.6f} vs {float(m2['loss/total']):.6f}")
+    assert moved > 1e-4, "the update did not change the parameters"
+    assert worst < 1e-5, worst
+
+
+if __name__ == "__main__":
+    main()

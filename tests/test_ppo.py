@@ -1,0 +1,122 @@
+"""PPO pieces against independent references, and the VAE's losses and gradients."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from telegate_jax.nets import vae as vae_lib
+from telegate_jax.ppo import losses
+from telegate_jax.ppo import normalizer as norm_lib
+
+
+def gae_reference(r, v, boot, term, trunc, gamma, lam):
+    """Plain-numpy GAE, one env at a time, written from the definition."""
+    T, N = r.shape
+    adv = np.zeros((T, N))
+    for n in range(N):
+        running = 0.0
+        for t in reversed(range(T)):
+            next_value = 0.0 if term[t, n] else boot[t, n]
+            delta = r[t, n] + gamma * next_value - v[t, n]
+            if term[t, n] or trunc[t, n]:
+                running = 0.0  # the next row is another episode
+            running = delta + gamma * lam * running
+            adv[t, n] = running
+    return adv, adv + v
+
+
+def test_gae_matches_numpy_reference_with_terminations_and_truncations():
+    rng = np.random.default_rng(0)
+    T, N = 13, 5
+    r, v, boot = rng.normal(size=(T, N)), rng.normal(size=(T, N)), rng.normal(size=(T, N))
+    term = rng.random((T, N)) < 0.15
+    trunc = (rng.random((T, N)) < 0.15) & ~term
+    assert term.any() and trunc.any()
+    adv, ret = losses.compute_gae(jnp.asarray(r), jnp.asarray(v), jnp.asarray(boot),
+                                  jnp.asarray(term), jnp.asarray(trunc), 0.97, 0.95)
+    ref_adv, ref_ret = gae_reference(r, v, boot, term, trunc, 0.97, 0.95)
+    np.testing.assert_allclose(adv, ref_adv, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(ret, ref_ret, rtol=1e-5, atol=1e-5)
+
+
+def test_ppo_loss_equals_a_hand_computation_and_clipping_engages():
+    old = jnp.log(jnp.array([0.5, 0.5, 0.5, 0.5]))
+    new = jnp.log(jnp.array([0.5, 0.75, 0.25, 0.55]))  # ratios 1.0, 1.5, 0.5, 1.1
+    adv = jnp.array([1.0, 2.0, -1.0, -2.0])
+    values, returns = jnp.array([0.0, 1.0, 2.0, 3.0]), jnp.array([1.0, 1.0, 1.0, 1.0])
+    entropy = jnp.array([0.3, 0.3, 0.3, 0.3])
+    total, m = losses.ppo_terms(new, old, adv, values, returns, entropy, clip=0.2, value_coef=0.5,
+                                entropy_coef=0.01, normalize_advantages=False)
+    # by hand: min(r A, clip(r) A) = [1, 1.2*2, 0.8*-1, 1.1*-2]
+    surrogate = np.array([1.0, 2.4, -0.8, -2.2])
+    policy = -surrogate.mean()
+    value = 0.5 * np.mean([1.0, 0.0, 1.0, 4.0])
+    ent = -0.01 * 0.3
+    assert float(m["loss/policy"]) == pytest.approx(policy, rel=1e-6)
+    assert float(m["loss/value"]) == pytest.approx(value, rel=1e-6)
+    assert float(total) == pytest.approx(policy + value + ent, rel=1e-6)
+    assert float(m["ppo/clip_fraction"]) == pytest.approx(0.5)  # ratios 1.5 and 0.5
+    # clipped samples carry no gradient: d loss / d logp is zero for them
+    g = jax.grad(lambda lp: losses.ppo_terms(lp, old, adv, values, returns, entropy,
+                                             normalize_advantages=False)[0])(new)
+    assert float(g[1]) == 0.0 and float(g[2]) == 0.0
+    assert float(g[0]) != 0.0 and float(g[3]) != 0.0
+
+
+def test_gaussian_log_prob_and_entropy():
+    mean, log_std = jnp.array([0.5, -1.0]), jnp.log(jnp.array([0.2, 2.0]))
+    x = jnp.array([0.7, 0.0])
+    ref = sum(-0.5 * ((xi - m) / s) ** 2 - np.log(s) - 0.5 * np.log(2 * np.pi)
+              for xi, m, s in zip([0.7, 0.0], [0.5, -1.0], [0.2, 2.0], strict=True))
+    assert float(losses.gaussian_log_prob(x, mean, log_std)) == pytest.approx(ref, rel=1e-6)
+    ref_h = sum(0.5 * np.log(2 * np.pi * np.e * s**2) for s in (0.2, 2.0))
+    assert float(losses.gaussian_entropy(log_std)) == pytest.approx(ref_h, rel=1e-6)
+
+
+def test_vae_kl_and_recon_for_known_inputs():
+    mu = jnp.zeros((2, 32)).at[1, 0].set(1.0)
+    log_sigma = jnp.zeros((2, 32)).at[1, 1].set(jnp.log(2.0))
+    kl = np.asarray(vae_lib.kl_divergence(mu, log_sigma))
+    assert kl[0] == pytest.approx(0.0, abs=1e-7)
+    # 0.5 (mu^2) + 0.5 (sigma^2 - 1 - 2 log sigma) for the two touched dimensions
+    assert kl[1] == pytest.approx(0.5 * 1.0 + 0.5 * (4.0 - 1.0 - 2 * np.log(2.0)), rel=1e-6)
+    pred, target = jnp.zeros((1, 3, 70)), jnp.zeros((1, 3, 70)).at[0, 0, :10].set(2.0)
+    assert float(vae_lib.reconstruction_loss(pred, target)[0]) == pytest.approx(40.0 / 210)
+
+
+def test_each_loss_term_sends_gradient_to_the_encoder():
+    from telegate_jax.envs.observations import Observation
+    from telegate_jax.stages.expert import ExpertAgent
+
+    agent = ExpertAgent()
+    rng = np.random.default_rng(1)
+    f = lambda *s: jnp.asarray(rng.normal(size=s), jnp.float32)  # noqa: E731
+    obs = Observation(proprio=f(4, 96), ref=f(4, 70), history=f(4, 5, 70), future=f(4, 3, 70),
+                      critic=f(4, 531))
+    params = agent.init(jax.random.PRNGKey(0), obs)
+    norm = agent.update_normalizer(agent.init_normalizer(obs), obs)
+    action, extras, _ = agent.sample(params, norm, obs, jax.random.PRNGKey(1))
+
+    def encoder_grad_norm(which):
+        def loss(p):
+            logp, _, _, _ = agent.evaluate(p, norm, obs, extras, action)
+            mean, log_std, mu, log_sigma, recon = agent._forward(p, norm, obs, extras["eps"])
+            target = norm_lib.normalize(norm["ref"], obs.future)
+            return {"ppo": -logp.mean(), "recon": vae_lib.reconstruction_loss(recon, target).mean(),
+                    "kl": vae_lib.kl_divergence(mu, log_sigma).mean()}[which]
+
+        g = jax.grad(loss)(params)["vae"]["params"]["encoder"]
+        return float(jnp.sqrt(sum(jnp.sum(x**2) for x in jax.tree_util.tree_leaves(g))))
+
+    for which in ("ppo", "recon", "kl"):
+        assert encoder_grad_norm(which) > 1e-6, which
+
+
+def test_normalizer_matches_numpy_and_merges_batches():
+    rng = np.random.default_rng(2)
+    a, b = rng.normal(3.0, 2.0, (50, 4)), rng.normal(-1.0, 0.5, (70, 4))
+    s = norm_lib.update(norm_lib.update(norm_lib.init(4), jnp.asarray(a)), jnp.asarray(b))
+    both = np.concatenate([a, b])
+    np.testing.assert_allclose(s.mean, both.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(s.std, np.sqrt(both.var(0) + norm_lib.EPS), rtol=1e-4)

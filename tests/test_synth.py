@@ -1,0 +1,143 @@
+"""Synthetic motion library: feasibility, coverage, determinism, manifest.
+
+One small library (1 minute, all six categories) is generated per module and
+shared by the tests; a second seed and a rerun of the first check determinism.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from telegate_jax import robot
+from telegate_jax.motion import checks, formats
+from telegate_jax.motion.synth import CATEGORY_MINUTES, category_seconds, generate_library
+
+MINUTES = 1.0
+
+
+@pytest.fixture(scope="module")
+def lib(tmp_path_factory):
+    out = tmp_path_factory.mktemp("synth_a")
+    manifest = generate_library(out, minutes=MINUTES, seed=0)
+    clips = {f: formats.load_clip(out / f) for f in manifest["clips"]}
+    return out, manifest, clips
+
+
+@pytest.fixture(scope="module")
+def reports(lib):
+    return {f: checks.analyse(c) for f, c in lib[2].items()}
+
+
+def _bytes(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir()) if p.is_file()}
+
+
+def test_every_clip_passes_the_checks(reports):
+    bad = {f: r.problems() for f, r in reports.items() if r.problems()}
+    assert not bad
+
+
+def test_all_categories_present_with_paper_shares(lib):
+    _, manifest, clips = lib
+    cats = {c.category for c in clips.values()}
+    assert cats == set(robot.CATEGORIES)
+    want = category_seconds(MINUTES)
+    got = manifest["seconds_per_category"]
+    for c in robot.CATEGORIES:
+        # clips are 4-12 s (falls >= 8 s): small libraries round to whole clips
+        assert got[c] == pytest.approx(want[c], abs=2.5), c
+    assert sum(got.values()) == pytest.approx(60.0 * MINUTES, rel=0.1)
+    assert set(CATEGORY_MINUTES) == set(robot.CATEGORIES)
+
+
+def test_clip_lengths_and_rate(lib):
+    for f, c in lib[2].items():
+        assert c.fps == 50.0
+        assert 4.0 - 1e-6 <= c.seconds <= 12.5, f
+
+
+def test_same_seed_is_byte_identical(lib, tmp_path):
+    out, _, _ = lib
+    generate_library(tmp_path, minutes=MINUTES, seed=0, workers=1)  # other worker count too
+    assert _bytes(tmp_path) == _bytes(out)
+
+
+def test_other_seed_differs(lib, tmp_path):
+    out, _, _ = lib
+    generate_library(tmp_path, minutes=MINUTES, seed=1)
+    a, b = _bytes(out), _bytes(tmp_path)
+    common = set(a) & set(b) - {"manifest.json"}
+    assert common and all(a[f] != b[f] for f in common)
+    assert a["manifest.json"] != b["manifest.json"]
+
+
+def test_refuses_to_overwrite(lib):
+    out, _, _ = lib
+    with pytest.raises(FileExistsError):
+        generate_library(out, minutes=MINUTES, seed=0)
+
+
+def test_categories_restrict_and_keep_total():
+    secs = category_seconds(3.0, ["run", "jump"])
+    assert set(secs) == {"run", "jump"}
+    assert sum(secs.values()) == pytest.approx(180.0)
+    assert secs["run"] / secs["jump"] == pytest.approx(24.0 / 16.0)
+    with pytest.raises(ValueError):
+        category_seconds(1.0, ["swim"])
+
+
+def test_clips_start_and_end_standing(lib):
+    for f, c in lib[2].items():
+        for t in (0, -1):
+            assert abs(c.root_pos[t, 2] - robot.DEFAULT_ROOT_HEIGHT) < 0.02, f
+            assert np.abs(c.joint_pos[t] - robot.DEFAULT_JOINT_POS).max() < 0.2, f
+            up = 1 - 2 * (c.root_quat[t, 1] ** 2 + c.root_quat[t, 2] ** 2)  # body z . world z
+            assert up > 0.99, f
+
+
+def test_flight_phases_in_run_and_jump(lib, reports):
+    for f, c in lib[2].items():
+        if c.category in ("run", "jump"):
+            r = reports[f]
+            assert r.flight_frames >= 5, f
+            assert np.isfinite(r.flight_acc_error) and r.flight_acc_error < 0.1, f
+        elif c.category in ("walk", "dance", "martial_arts", "fall_recovery"):
+            assert reports[f].flight_frames == 0, f
+
+
+def test_jump_apex_above_standing(lib):
+    for f, c in lib[2].items():
+        if c.category == "jump":
+            apex = c.root_pos[:, 2].max() - robot.DEFAULT_ROOT_HEIGHT
+            assert 0.1 <= apex <= 0.4, (f, apex)
+
+
+def test_fall_clips_reach_the_floor(lib):
+    falls = [c for c in lib[2].values() if c.category == "fall_recovery"]
+    assert falls
+    for c in falls:
+        heights, _ = checks.geom_heights(c)
+        assert 0.1 - 0.01 <= c.root_pos[:, 2].min() <= 0.2
+        # something other than the feet rests on the floor (pelvis, hands, knees, back)
+        model = checks._model()
+        feet = [g for g in range(model.ngeom) if "foot" in (model.geom(g).name or "")]
+        others = np.delete(heights, feet, axis=1)
+        assert others.min() < 0.01
+
+
+def test_manifest_matches_files(lib):
+    out, manifest, clips = lib
+    on_disk = json.loads((out / "manifest.json").read_text())
+    assert on_disk == manifest
+    npz = sorted(p.name for p in out.glob("*.npz"))
+    assert npz == sorted(manifest["clips"])
+    for f, entry in manifest["clips"].items():
+        c = clips[f]
+        assert entry["category"] == c.category == f.rsplit("_", 1)[0]
+        assert entry["group"] == robot.GROUP_OF_CATEGORY[c.category]
+        assert entry["seconds"] == pytest.approx(c.seconds, abs=1e-3)
+        assert entry["seed"][0] == 0 and isinstance(entry["params"], dict)
