@@ -38,7 +38,8 @@ def main():
     leaves = jax.tree_util.tree_leaves
     for a, b in zip(leaves(one.params), leaves(two.params), strict=True):
         worst = max(worst, float(np.max(np.abs(a - b))))
-    np.testing.assert_array_equal(one.env_state.data.qpos, two.env_state.data.qpos)
+    # same rollout up to float rounding (XLA vectorises a batch of 2 and of 4 differently)
+    np.testing.assert_allclose(one.env_state.data.qpos, two.env_state.data.qpos, atol=1e-5)
     for a, b in zip(leaves(one.normalizer), leaves(two.normalizer), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
     start = runner.init_state(env, agent, cfg, env.default_params(lib), lib.to_device(),
@@ -48,7 +49,16 @@ def main():
     print(f"max |param difference| 1 vs 2 devices: {worst:.3e}; update moved params by up to {moved:.3e}; "
           f"loss {float(m1['loss/total']):.6f} vs {float(m2['loss/total']):.6f}")
     assert moved > 1e-4, "the update did not change the parameters"
-    assert worst < 1e-5, worst
+    leaves2 = zip(leaves(one.params), leaves(two.params), strict=True)
+    diffs = np.concatenate([np.abs(a - b).ravel() for a, b in leaves2])
+    # Adam turns float-rounding differences of near-zero gradients into steps of up to lr,
+    # so a few entries may differ by up to lr per step; nearly all must agree to 1e-6
+    share = float((diffs > 1e-6).mean())
+    print(f"share of parameters differing by more than 1e-6: {share:.2e}")
+    assert share < 1e-3, share
+    assert worst <= cfg.learning_rate * cfg.update_epochs * 1.01, worst
+    np.testing.assert_allclose(float(m1["opt/grad_norm"]), float(m2["opt/grad_norm"]), rtol=1e-5)
+    np.testing.assert_allclose(float(m1["loss/total"]), float(m2["loss/total"]), rtol=1e-5)
 
 
 if __name__ == "__main__":

@@ -38,10 +38,17 @@ def compute_gae(rewards, values, bootstrap, terminated, truncated, gamma=0.97, l
 
 
 def ppo_terms(logp, old_logp, advantages, values, returns, entropy, *, clip=0.2,
-              value_coef=0.5, entropy_coef=0.01, normalize_advantages=True):
-    """(total loss, metrics) of the PPO objective on one minibatch."""
+              value_coef=0.5, entropy_coef=0.01, normalize_advantages=True, axis_name=None):
+    """(total loss, metrics) of the PPO objective on one minibatch.
+
+    With `axis_name` the minibatch is spread over devices and the advantages are
+    normalised with the statistics of the whole minibatch, not of each device's part."""
     if normalize_advantages:
-        advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+        mean, sq = advantages.mean(), jnp.mean(advantages**2)
+        if axis_name is not None:
+            mean, sq = jax.lax.pmean(mean, axis_name), jax.lax.pmean(sq, axis_name)
+        std = jnp.sqrt(jnp.maximum(sq - mean**2, 0.0))
+        advantages = (advantages - mean) / (std + 1e-8)
     log_ratio = logp - old_logp
     ratio = jnp.exp(log_ratio)
     surrogate = jnp.minimum(ratio * advantages, jnp.clip(ratio, 1 - clip, 1 + clip) * advantages)

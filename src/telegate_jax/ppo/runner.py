@@ -150,7 +150,10 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, mesh=None, quiet=Fal
     compile_s = None
     metrics = {}
     try:
+        wall_limit = 60.0 * cfg.get("max_wall_minutes", 0.0)
         while int(ts.update) < cfg.num_updates and not stop["flag"]:
+            if wall_limit and compile_s is not None and time.monotonic() - t_start > wall_limit:
+                break  # a time-boxed run: stop after the update in flight, checkpoint below
             t0 = time.monotonic()
             new_ts, m = update_fn(ts, env_params, dlib)
             m = jax.device_get(m)
@@ -183,7 +186,11 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, mesh=None, quiet=Fal
         checkpointer.close()
         if not quiet:
             sys.stderr.write("\n")
-    summary = {"updates": int(ts.update), "env_steps": int(ts.update) * steps_per_update,
+    try:
+        peak = jax.local_devices()[0].memory_stats().get("peak_bytes_in_use")
+    except (AttributeError, TypeError):  # CPU backends keep no statistics
+        peak = None
+    summary = {"updates": int(ts.update), "peak_device_bytes": peak, "env_steps": int(ts.update) * steps_per_update,
                "interrupted": stop["flag"], "first_update_s": compile_s,
                "wall_s": time.monotonic() - t_start, "run_dir": str(run_dir),
                "checkpoint": str(checkpointer.directory / str(int(ts.update))),

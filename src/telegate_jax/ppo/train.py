@@ -96,13 +96,14 @@ def rollout(env, agent, params, norm, env_params, library, env_state, policy_key
     return env_state, policy_keys, traj
 
 
-def _loss(agent, cfg, params, norm, batch):
+def _loss(agent, cfg, axis_name, params, norm, batch):
     logp, entropy, aux, aux_metrics = agent.evaluate(params, norm, batch["obs"], batch["extras"],
                                                      batch["action"])
     values = agent.value(params, norm, batch["obs"].critic)
     ppo_loss, metrics = losses.ppo_terms(
         logp, batch["logp"], batch["advantages"], values, batch["returns"], entropy,
-        clip=cfg.clip_epsilon, value_coef=cfg.value_coef, entropy_coef=cfg.entropy_coef)
+        clip=cfg.clip_epsilon, value_coef=cfg.value_coef, entropy_coef=cfg.entropy_coef,
+        axis_name=axis_name)
     total = ppo_loss + aux
     return total, {**metrics, **aux_metrics, "loss/total": total}
 
@@ -110,7 +111,7 @@ def _loss(agent, cfg, params, norm, batch):
 def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
     """The per-device update; wrap with `shard_map` (see `Trainer`)."""
     T, M = cfg.unroll_length, cfg.num_minibatches
-    loss_and_grad = jax.value_and_grad(partial(_loss, agent, cfg), has_aux=True)
+    loss_and_grad = jax.value_and_grad(partial(_loss, agent, cfg, axis_name), has_aux=True)
 
     def sgd_step(carry, batch):
         params, opt_state = carry

@@ -144,6 +144,7 @@ def expert_config(groups=("walk_run",), name="expert"):
     c.curriculum_beta = 19.0
     c.curriculum_ema = 0.1
     c.checkpoint_every = 50
+    c.max_wall_minutes = 0.0             # > 0: stop (and checkpoint) after this much training
     c.keep_checkpoints = 3
     c.tensorboard = True
     c.motions = ""                       # empty: the synthetic library
