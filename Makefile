@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 export JAX_PLATFORMS ?= cpu
 
-.PHONY: install system-deps test test-fast lint bench demo clean
+.PHONY: install system-deps test test-fast lint bench demo synth clean
 
 install: system-deps
 	$(PY) -m venv $(VENV)
@@ -33,12 +33,18 @@ lint:
 bench:
 	$(BIN)/python -m telegate_jax.envs.bench --num-envs 8 32 --steps 20 --motions ../shared/motions/g1_moves/csv/M_ShortMove14.csv --fps 60
 
-# The main job on the embedded default: build the synthetic library, check it, picture it.
+# The main job on the embedded default: train the smoke expert on synthetic walking (CPU).
 demo:
-	$(BIN)/python -m telegate_jax.motion synth --out runs/demo/motions --minutes 6 --seed 0 --force
-	$(BIN)/python -m telegate_jax.motion info runs/demo/motions
-	$(BIN)/python -m telegate_jax.motion contact-sheet runs/demo/motions --out runs/demo/contact_sheet.png
-	@echo "demo: motions in runs/demo/motions, contact sheet runs/demo/contact_sheet.png"
+	rm -rf runs/demo
+	$(BIN)/python -m telegate_jax.train --config experiments/smoke.py --run_dir runs/demo
+	$(BIN)/python -m telegate_jax.plots learning-curve runs/demo --out runs/demo/learning_curve.png
+	@echo "demo: checkpoint in runs/demo/checkpoints, logs runs/demo/metrics.csv and runs/demo/tb, curve runs/demo/learning_curve.png"
+
+# The synthetic library on its own: generate, check, picture.
+synth:
+	$(BIN)/python -m telegate_jax.motion synth --out runs/synth --minutes 6 --seed 0 --force
+	$(BIN)/python -m telegate_jax.motion info runs/synth
+	$(BIN)/python -m telegate_jax.motion contact-sheet runs/synth --out runs/synth/contact_sheet.png
 
 clean:
-	rm -rf runs/demo .pytest_cache
+	rm -rf runs/demo runs/synth .pytest_cache

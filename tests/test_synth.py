@@ -141,3 +141,19 @@ def test_manifest_matches_files(lib):
         assert entry["group"] == robot.GROUP_OF_CATEGORY[c.category]
         assert entry["seconds"] == pytest.approx(c.seconds, abs=1e-3)
         assert entry["seed"][0] == 0 and isinstance(entry["params"], dict)
+
+
+def test_contact_sheet_renders_every_category(lib, tmp_path):
+    import os
+
+    if os.environ.get("MUJOCO_GL") not in ("osmesa", "egl"):
+        pytest.skip("no offscreen OpenGL (install libosmesa6)")
+    import matplotlib.image
+
+    from telegate_jax.motion.synth.contact_sheet import contact_sheet
+
+    out = tmp_path / "sheet.png"
+    contact_sheet(lib[0], out, frames_per_clip=2)
+    img = matplotlib.image.imread(out)
+    assert img.shape[0] > 6 * 100 and img.shape[1] > 200  # six category rows
+    assert img[..., :3].std() > 0.05  # a picture, not a blank canvas

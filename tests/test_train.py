@@ -87,7 +87,27 @@ def test_train_cli_smoke_run(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "checkpoint:" in proc.stdout and (out / "checkpoints" / "2").is_dir()
     assert (out / "metrics.csv").is_file() and any((out / "tb").iterdir())
-    bad = subprocess.run(cmd[:4] + ["--motions=/nonexistent.csv", f"--run_dir={tmp_path / 'x'}"],
+    bad = subprocess.run(cmd[:5] + ["--motions=/nonexistent.csv", f"--run_dir={tmp_path / 'x'}"],
                          capture_output=True, text=True, timeout=600)
     assert bad.returncode == 2 and "nonexistent.csv: file: not found" in bad.stderr
     assert "Traceback" not in bad.stderr
+
+
+def test_a_few_updates_raise_episode_length_and_tracking_reward(setup, compiled, tmp_path):
+    """On one easy clip (standing, arms swaying), 16 smoke updates make the deterministic
+    policy survive longer and track better than the initial one (fixed seed, noise,
+    randomisation and pushes off in the evaluation)."""
+    _, env, agent, lib = setup
+    cfg = train_helpers.tiny_config(num_envs=32, unroll_length=16, num_minibatches=4, update_epochs=4,
+                                    num_updates=16, learning_rate=1e-3, init_std=0.1)
+    learner = expert.make_agent(cfg)
+    start = cfg.copy_and_resolve_references()
+    start.num_updates = 0
+    _, ts0 = runner.run(start, env, learner, lib, tmp_path / "r", quiet=True, compiled=compiled)
+    before = train_helpers.deterministic_score(env, learner, ts0.params, ts0.normalizer, lib)
+    _, ts = runner.run(cfg, env, learner, lib, tmp_path / "r2", quiet=True, compiled=compiled)
+    after = train_helpers.deterministic_score(env, learner, ts.params, ts.normalizer, lib)
+    print(f"survival {before[0]:.0f} -> {after[0]:.0f} steps, "
+          f"tracking reward {before[1]:.3f} -> {after[1]:.3f}")
+    assert after[0] > before[0]
+    assert after[1] > before[1]

@@ -36,3 +36,34 @@ def tiny_config(**overrides):
     for k, v in overrides.items():
         setattr(c, k, v)
     return c
+
+
+def deterministic_score(env, agent, params, normalizer, library, num_envs=2, steps=80, seed=123):
+    """Mean survival (steps, capped) and mean tracking reward per alive step of the
+    deterministic policy, with noise, randomisation and pushes off, from fixed resets."""
+    import jax
+    import jax.numpy as jnp
+
+    from telegate_jax.envs import rewards
+
+    env_params = env.default_params(library).replace(
+        noise_scale=jnp.float32(0.0), randomize_scale=jnp.float32(0.0), push_scale=jnp.float32(0.0))
+    lib = library.to_device()
+
+    @jax.jit
+    def run(params, normalizer):
+        state = env.reset_batch(env_params, lib, jax.random.PRNGKey(seed), num_envs)
+
+        def body(carry, _):
+            s, alive = carry
+            a = jax.vmap(agent.deterministic, in_axes=(None, None, 0))(params, normalizer, s.obs)
+            s = env.step_batch(env_params, lib, s, a)
+            track = sum(s.metrics["reward/" + k] for k in rewards.TRACKING_TERMS)
+            alive_now = alive & ~s.terminated
+            return (s, alive_now), (alive_now, track * alive_now)
+
+        _, (alive, track) = jax.lax.scan(body, (state, jnp.ones(num_envs, bool)), None, length=steps)
+        return alive.sum(0).mean(), track.sum() / jnp.maximum(alive.sum(), 1)
+
+    survival, track = run(params, normalizer)
+    return float(survival), float(track)

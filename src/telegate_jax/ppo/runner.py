@@ -190,7 +190,8 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, mesh=None, quiet=Fal
         peak = jax.local_devices()[0].memory_stats().get("peak_bytes_in_use")
     except (AttributeError, TypeError):  # CPU backends keep no statistics
         peak = None
-    summary = {"updates": int(ts.update), "peak_device_bytes": peak, "env_steps": int(ts.update) * steps_per_update,
+    summary = {"updates": int(ts.update), "peak_device_bytes": peak,
+               "env_steps": int(ts.update) * steps_per_update,
                "interrupted": stop["flag"], "first_update_s": compile_s,
                "wall_s": time.monotonic() - t_start, "run_dir": str(run_dir),
                "checkpoint": str(checkpointer.directory / str(int(ts.update))),
