@@ -104,7 +104,7 @@ def _progress(update, total, env_steps, rate, start_update, elapsed, metrics):
     done = update - start_update
     eta = elapsed / max(done, 1) * (total - update)
     bar = "#" * int(20 * update / max(total, 1))
-    return (f"\r[{bar:<20}] update {update}/{total}  {env_steps / 1e6:7.2f}M steps  "
+    return (f"\r[{bar:<20}] update {update}/{total}  {env_steps:>12,} steps  "
             f"{rate:9.0f} steps/s  eta {eta / 60:6.1f} min  reward {metrics['rollout/reward']:+.3f}  "
             f"ep len {metrics['rollout/episode_length']:6.1f}  "
             f"body err {metrics.get('error/body_pos', float('nan')) * 100:5.1f} cm")

@@ -152,7 +152,7 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
         cur = curriculum.update(ts.curriculum, traj.segment, ended, traj.terminated,
                                 cfg.curriculum_ema, axis_name)
         metrics = {k: v.mean() for k, v in sgd_metrics.items()}
-        metrics.update(_rollout_metrics(traj, cur))
+        metrics.update(_rollout_metrics(traj, cur, axis_name))
         metrics = jax.lax.pmean(metrics, axis_name)
         ts = TrainState(params=params, opt_state=opt_state, normalizer=normalizer, curriculum=cur,
                         env_state=env_state, policy_keys=policy_keys, key=key, update=ts.update + 1)
@@ -161,13 +161,19 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
     return update
 
 
-def _rollout_metrics(traj: Transition, cur):
+def _rollout_metrics(traj: Transition, cur, axis_name=AXIS):
+    """Means over the rollout; episode statistics over the episodes that ended on any
+    device (NaN where none did, so plots show a gap rather than a false zero)."""
     ended = traj.metrics["episode/ended"]
-    n_ended = jnp.maximum(ended.sum(), 1.0)
+    total = lambda x: jax.lax.psum(jnp.sum(x), axis_name)  # noqa: E731
+    n_ended = total(ended)
+    safe = jnp.maximum(n_ended, 1.0)
     out = {"rollout/reward": traj.reward.mean(),
-           "rollout/episode_length": jnp.sum(traj.metrics["episode/length"] * ended) / n_ended,
-           "rollout/failure_rate": jnp.sum(traj.metrics["episode/failed"]) / n_ended,
-           "rollout/episodes_ended": ended.sum(),
+           "rollout/episode_length": jnp.where(
+               n_ended > 0, total(traj.metrics["episode/length"] * ended) / safe, jnp.nan),
+           "rollout/failure_rate": jnp.where(
+               n_ended > 0, total(traj.metrics["episode/failed"]) / safe, jnp.nan),
+           "rollout/episodes_ended": n_ended,
            "curriculum/mean_failure_pct": cur.failure_rate.mean(),
            "curriculum/max_failure_pct": cur.failure_rate.max()}
     for k, v in traj.metrics.items():
