@@ -59,6 +59,9 @@ class Observation:
     history: jax.Array   # (5, 70) noisy M_t^-
     future: jax.Array    # (3, 70) clean M_t^+
     critic: jax.Array    # (531,)
+    # the reference clip's expert group (int32): a label, never a network input; the
+    # oracle baseline and the DAgger teacher read it
+    group: jax.Array = 0
 
 
 def _lookup(library: MotionLibrary, idx):
@@ -119,5 +122,6 @@ def observe(library, frame, history_idx, future_idx, qpos, qvel, prev_target, ro
     critic = jnp.concatenate([o, m, future.reshape(-1), body_err.reshape(-1),
                               foot_contact.astype(o.dtype), domain_vector])
     noisy_hist = noisy_ref(history, k2, noise, noise_scale)
+    group = library.clip_group[library.frame_clip[frame]].astype(jnp.int32)
     return Observation(proprio=noisy_proprio(o, k1, noise, noise_scale), ref=noisy_hist[-1],
-                       history=noisy_hist, future=future, critic=critic)
+                       history=noisy_hist, future=future, critic=critic, group=group)

@@ -184,10 +184,12 @@ class TrackingEnv:
 
     # ------------------------------------------------------------ reset
 
-    def _initial(self, params: EnvParams, library: MotionLibrary, key):
-        """A fresh episode: (data, obs, segment, frame, segment_end, domain, push_timer)."""
+    def _initial(self, params: EnvParams, library: MotionLibrary, key, segment=None):
+        """A fresh episode: (data, obs, segment, frame, segment_end, domain, push_timer).
+        `segment` None: sampled by the curriculum."""
         k_seg, k_dom, k_q, k_push, k_obs = jax.random.split(key, 5)
-        seg = curriculum.sample(k_seg, params.segment_log_weights)
+        seg = (curriculum.sample(k_seg, params.segment_log_weights) if segment is None
+               else jnp.asarray(segment, jnp.int32))
         frame = library.seg_start[seg]
         seg_end = frame + library.seg_length[seg] - 1
         domain = randomization.sample(k_dom, params.ranges, params.randomize_scale)
@@ -208,9 +210,12 @@ class TrackingEnv:
         push_timer = randomization.push_interval(k_push, params.ranges)
         return data, obs, seg, frame, seg_end, domain, push_timer
 
-    def reset(self, params: EnvParams, library: MotionLibrary, key) -> State:
+    def reset(self, params: EnvParams, library: MotionLibrary, key, segment=None) -> State:
+        """A fresh episode; at `segment`'s first frame if given (evaluation), else at a
+        curriculum-sampled segment. Later auto-resets always sample."""
         k_init, k_rng = jax.random.split(key)
-        data, obs, seg, frame, seg_end, domain, push_timer = self._initial(params, library, k_init)
+        data, obs, seg, frame, seg_end, domain, push_timer = self._initial(params, library, k_init,
+                                                                           segment)
         zero = jnp.zeros((), jnp.float32)
         false = jnp.zeros((), bool)
         q_ref = library.joint_pos[frame]

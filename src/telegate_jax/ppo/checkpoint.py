@@ -75,3 +75,25 @@ class Checkpointer:
 
     def close(self):
         self.manager.close()
+
+
+def load_tree(run_dir, step: int | None = None):
+    """(step, raw tree) of a run's checkpoint without building its env: nested dicts of
+    numpy arrays, keyed like `TrainState` (params, normalizer, ...). For evaluation and
+    export, which need the policy but not the 32768 env states' shapes."""
+    directory = Path(run_dir).resolve() / "checkpoints"
+    if not directory.is_dir():
+        raise FileNotFoundError(f"{directory}: no checkpoints (is {run_dir} a training run?)")
+    manager = ocp.CheckpointManager(directory)
+    try:
+        step = manager.latest_step() if step is None else step
+        if step is None:
+            raise FileNotFoundError(f"{directory}: holds no checkpoint")
+        try:
+            tree = manager.restore(step, args=ocp.args.StandardRestore())
+        except Exception as exc:  # orbax raises many types for a damaged checkpoint
+            raise RuntimeError(f"{directory / str(step)}: cannot read checkpoint "
+                               f"({type(exc).__name__}: {str(exc).splitlines()[0][:200]})") from None
+    finally:
+        manager.close()
+    return step, tree

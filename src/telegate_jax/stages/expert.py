@@ -80,6 +80,12 @@ class ExpertAgent:
         hist = norm_lib.normalize(norm["ref"], obs.history)
         return self.vae.apply(params["vae"], hist, method=vae_lib.VAE.encode)[0]
 
+    def predict_future(self, params, norm, obs: Observation):
+        """The VAE's guess of M_t^+ (3 x 70, raw units) from M_t^- with z = mu."""
+        mu = self.latent(params, norm, obs)
+        pred = self.vae.apply(params["vae"], mu, method=vae_lib.VAE.decode)
+        return pred * norm["ref"].std + norm["ref"].mean
+
     def sample(self, params, norm, obs: Observation, key):
         """Rollout action: (action, extras to store, log-prob)."""
         k_eps, k_act = jax.random.split(key)
