@@ -29,3 +29,18 @@ def g1_moves() -> Path:
     if not (path / "csv").is_dir():
         pytest.skip(f"g1_moves clips not found at {path} (set TELEGATE_G1_MOVES)")
     return path
+
+
+@pytest.fixture(scope="session")
+def session_compiled() -> dict:
+    """Compiled functions shared by every test of the session (see runner.run)."""
+    return {}
+
+
+@pytest.fixture(scope="session")
+def tiny_expert_runs(tmp_path_factory, session_compiled):
+    """Two tiny trained expert runs (walk_run, dance_fight) on train_helpers'
+    two-group library: {group: run_dir}. Built once per session."""
+    import train_helpers
+
+    return train_helpers.train_tiny_experts(tmp_path_factory.mktemp("experts"), session_compiled)

@@ -67,3 +67,32 @@ def deterministic_score(env, agent, params, normalizer, library, num_envs=2, ste
 
     survival, track = run(params, normalizer)
     return float(survival), float(track)
+
+
+def two_group_library():
+    """A walk clip and a dance clip of the same length: two expert groups, and the two
+    single-group selections share array shapes (and so one compiled update)."""
+    clips = [sway_clip(name="walk_sway"), sway_clip(name="dance_sway")]
+    clips[1] = kinematics.make_clip("dance_sway", clips[1].root_pos, clips[1].root_quat,
+                                    clips[1].joint_pos[::-1].copy(), clips[1].fps, category="dance")
+    return library.build_library(clips)
+
+
+EXPERT_GROUPS = ("walk_run", "dance_fight")
+
+
+def train_tiny_experts(root, compiled, num_updates=2):
+    """Two tiny expert runs, one per group of `two_group_library()`: {group: run_dir}."""
+    from telegate_jax.envs.tracking import TrackingEnv
+    from telegate_jax.ppo import runner
+
+    lib = two_group_library()
+    runs = {}
+    for i, group in enumerate(EXPERT_GROUPS):
+        cfg = tiny_config(name=group, groups=group, seed=i, num_updates=num_updates)
+        env = compiled.setdefault("env", TrackingEnv(cfg.env))
+        agent = compiled.setdefault("agent", expert.make_agent(cfg))
+        runner.run(cfg, env, agent, lib.select_groups([group]), root / group, quiet=True,
+                   compiled=compiled)
+        runs[group] = root / group
+    return runs

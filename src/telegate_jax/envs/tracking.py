@@ -60,6 +60,7 @@ def default_config() -> ml_collections.ConfigDict:
     c.curriculum_gamma = 0.6
     c.curriculum_beta = 19.0
     c.curriculum_ema = 0.1
+    c.auto_reset = True          # False: finished envs keep their final state (evaluation)
     c.reward_weights = ml_collections.ConfigDict(
         {k: getattr(RewardWeights(), k) for k in RewardWeights.__dataclass_fields__})
     return c
@@ -301,6 +302,8 @@ class TrackingEnv:
             step_count=step_count, prev_action=action, prev_target=target,
             prev_joint_vel=data.qvel[6:], push_timer=timer, domain=state.domain,
             final_critic=obs.critic, rng=rng, metrics=metrics)
+        if not self.config.get("auto_reset", True):
+            return continuing
         # auto-reset: a fresh episode wherever this one ended
         r_data, r_obs, r_seg, r_frame, r_end, r_domain, r_timer = self._initial(
             params, library, k_reset)
