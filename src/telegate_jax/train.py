@@ -29,6 +29,15 @@ _RESUME = flags.DEFINE_bool("resume", False, "continue from the run folder's lat
 
 
 def load_library(cfg, motions=None, fps=None):
+    """The run's motions: --motions or the config's, else the synthetic library; limited
+    to the config's expert groups, then to its random partition if it has one."""
+    lib = _load_groups(cfg, motions, fps)
+    if cfg.get("partition_parts", 0):
+        lib = lib.random_partition(cfg.partition_parts, cfg.partition_index, cfg.partition_seed)
+    return lib
+
+
+def _load_groups(cfg, motions, fps):
     from telegate_jax import robot
     from telegate_jax.motion import library
 
@@ -58,7 +67,7 @@ def main(argv):
     jax_cache.enable()
     from telegate_jax.envs.tracking import TrackingEnv
     from telegate_jax.ppo import runner
-    from telegate_jax.stages import expert
+    from telegate_jax.stages import gate, runs
 
     cfg = _CONFIG.value
     if cfg is None:
@@ -69,8 +78,10 @@ def main(argv):
         lib = load_library(cfg, _MOTIONS.value, _FPS.value)
         print(f"motions: {lib.num_clips} clips, {lib.num_segments} segments, "
               f"{lib.num_frames / lib.fps / 60:.1f} min", file=sys.stderr)
+        if cfg.get("experts", ""):  # gate, top-2, oracle, DAgger: frozen expert runs
+            gate.resolve_config(cfg)
         env = TrackingEnv(cfg.env)
-        agent = expert.make_agent(cfg)
+        agent = runs.make_agent(cfg)
         summary, _ = runner.run(cfg, env, agent, lib, run_dir, resume=_RESUME.value)
     except (ValueError, FileExistsError, FileNotFoundError, runner.TrainingDiverged) as exc:
         print(f"error: {exc}", file=sys.stderr)

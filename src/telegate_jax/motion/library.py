@@ -121,6 +121,16 @@ class MotionLibrary:
         clips = [self.clip(i) for i in keep]
         return build_library(clips, fps=self.fps)
 
+    def random_partition(self, parts: int, index: int, seed: int = 0) -> MotionLibrary:
+        """Part `index` of a seeded random `parts`-way split of the clips, ignoring their
+        categories (the random-partition baseline); the parts are disjoint and cover all."""
+        if not 0 <= index < parts:
+            raise ValueError(f"partition index {index} outside 0..{parts - 1}")
+        if self.num_clips < parts:
+            raise ValueError(f"{self.num_clips} clips cannot be split {parts} ways")
+        order = np.random.default_rng(seed).permutation(self.num_clips)
+        return self.select_clips(sorted(int(i) for i in order[index::parts]))
+
     def clip(self, i: int) -> Clip:
         """Clip `i` as a numpy `Clip` (for checks, plots, rendering)."""
         s, n = int(self.clip_start[i]), int(self.clip_length[i])

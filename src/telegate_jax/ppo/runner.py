@@ -52,7 +52,7 @@ def init_state(env, agent, cfg, env_params, library, mesh, compiled=None) -> tra
     # would blow the first update's inputs up to the clip value
     normalizer = update_normalizer(agent.init_normalizer(obs0), env_state.obs)
     ts = train.TrainState(
-        params=params, opt_state=optimizer.init(params), normalizer=normalizer,
+        params=params, opt_state=optimizer.init(train.trainable(agent, params)), normalizer=normalizer,
         curriculum=curriculum.init(library.num_segments), env_state=env_state,
         policy_keys=jax.random.split(k_pol, n), key=k_train, update=jnp.zeros((), jnp.int32))
     return train.shard_state(ts, mesh)

@@ -23,7 +23,6 @@ host feeds its local shard; not exercised by the tests).
 
 from __future__ import annotations
 
-from functools import partial
 from typing import Any
 
 import jax
@@ -96,6 +95,13 @@ def rollout(env, agent, params, norm, env_params, library, env_state, policy_key
     return env_state, policy_keys, traj
 
 
+def trainable(agent, params):
+    """The parameters the optimiser owns: all but the agent's `frozen_keys` (e.g. the
+    gate's stacked experts, which get no gradient, no optimiser state and no update)."""
+    frozen = getattr(agent, "frozen_keys", ())
+    return {k: v for k, v in params.items() if k not in frozen}
+
+
 def _loss(agent, cfg, axis_name, params, norm, batch):
     logp, entropy, aux, aux_metrics = agent.evaluate(params, norm, batch["obs"], batch["extras"],
                                                      batch["action"])
@@ -104,21 +110,25 @@ def _loss(agent, cfg, axis_name, params, norm, batch):
         logp, batch["logp"], batch["advantages"], values, batch["returns"], entropy,
         clip=cfg.clip_epsilon, value_coef=cfg.value_coef, entropy_coef=cfg.entropy_coef,
         axis_name=axis_name)
-    total = ppo_loss + aux
+    total = cfg.get("ppo_weight", 1.0) * ppo_loss + aux  # 0: pure distillation (DAgger)
     return total, {**metrics, **aux_metrics, "loss/total": total}
 
 
 def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
     """The per-device update; wrap with `shard_map` (see `Trainer`)."""
     T, M = cfg.unroll_length, cfg.num_minibatches
-    loss_and_grad = jax.value_and_grad(partial(_loss, agent, cfg, axis_name), has_aux=True)
+    loss_and_grad = jax.value_and_grad(
+        lambda train_p, frozen, norm, batch: _loss(agent, cfg, axis_name, {**frozen, **train_p},
+                                                   norm, batch), has_aux=True)
 
     def sgd_step(carry, batch):
         params, opt_state = carry
-        (_, metrics), grads = loss_and_grad(params, batch["norm"], batch["data"])
+        train_p = trainable(agent, params)
+        frozen = {k: v for k, v in params.items() if k not in train_p}
+        (_, metrics), grads = loss_and_grad(train_p, frozen, batch["norm"], batch["data"])
         grads = jax.lax.pmean(grads, axis_name)
-        updates, opt_state = optimizer.update(grads, opt_state, params)
-        params = optax.apply_updates(params, updates)
+        updates, opt_state = optimizer.update(grads, opt_state, train_p)
+        params = {**frozen, **optax.apply_updates(train_p, updates)}
         metrics["opt/grad_norm"] = optax.global_norm(grads)
         return (params, opt_state), metrics
 
@@ -153,6 +163,8 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
                                 cfg.curriculum_ema, axis_name)
         metrics = {k: v.mean() for k, v in sgd_metrics.items()}
         metrics.update(_rollout_metrics(traj, cur, axis_name))
+        if hasattr(agent, "rollout_metrics"):  # e.g. the gate's expert choices
+            metrics.update(agent.rollout_metrics(traj, axis_name, env.dt))
         metrics = jax.lax.pmean(metrics, axis_name)
         ts = TrainState(params=params, opt_state=opt_state, normalizer=normalizer, curriculum=cur,
                         env_state=env_state, policy_keys=policy_keys, key=key, update=ts.update + 1)

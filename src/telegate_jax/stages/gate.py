@@ -1,0 +1,252 @@
+"""Gate stage (paper Stage III): a gating network picks one of K frozen experts per step.
+
+The K expert runs' parameters (actor, VAE, observation normalisers) are stacked on a
+leading K axis and stored, frozen, in the gate's own parameters under "experts", so a
+gate checkpoint is self-contained (it loads and exports without the expert folders).
+`frozen_keys` tells the trainer to take no gradient and keep no optimiser state for them:
+they come out of every update bitwise unchanged.
+
+Every control step runs all K experts with `vmap` (z = mu of each expert's own encoder on
+its own normalisation, the actor's mean: the deployed expert) and keeps the chosen one by
+a one-hot contraction. The gate is an MLP on the gate's normalised (o_t, m_t) giving K
+logits. The PPO "action" is the expert index: rollouts sample it from the categorical
+(stored as extras["choice"], so the ratio is exact and the update never re-runs the
+experts), evaluation and deployment take the argmax. Loss: PPO alone (policy, value,
+entropy) - the gate and a fresh critic train, nothing else.
+
+Modes (the Table-3 variants share this class):
+- "top1": the paper's gate (above);
+- "top2": the two highest-scoring experts' actions fused with softmax weights over their
+  two logits; PPO over a Gaussian around the fused action (learned log std), the K
+  expert actions stored with the transition;
+- "oracle": the segment's ground-truth expert group picks the expert (upper bound);
+  nothing to learn but the critic.
+
+    python -m telegate_jax.train --config experiments/gate.py \\
+        --config.experts=runs/walk_run,runs/dance_fight,runs/fall_getup,runs/jump
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+
+from telegate_jax import robot
+from telegate_jax.envs.observations import Observation
+from telegate_jax.nets.gate import Gate
+from telegate_jax.nets.policy import Critic
+from telegate_jax.ppo import losses
+from telegate_jax.ppo import normalizer as norm_lib
+from telegate_jax.stages import expert as expert_lib
+
+MODES = ("top1", "top2", "oracle")
+
+
+def expert_dirs(cfg) -> list[str]:
+    dirs = [d.strip() for d in str(cfg.get("experts", "")).split(",") if d.strip()]
+    if not dirs:
+        raise ValueError("the gate needs expert runs: --config.experts=runs/a,runs/b,...")
+    return dirs
+
+
+def stack_trees(trees):
+    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)
+
+
+def load_experts(dirs):
+    """(stacked frozen tree, expert config of the first run, group index per expert)."""
+    from telegate_jax.stages.runs import load_run
+
+    loaded = [load_run(d) for d in dirs]
+    for r in loaded:
+        if r.cfg.get("stage", "expert") != "expert":
+            raise ValueError(f"{r.run_dir}: a {r.cfg.stage!r} run, not an expert")
+        if r.cfg.use_vae != loaded[0].cfg.use_vae:
+            raise ValueError(f"{r.run_dir}: use_vae differs from {loaded[0].run_dir}; "
+                             "experts must share one architecture")
+    frozen = stack_trees([
+        {"actor": r.params["actor"], **({"vae": r.params["vae"]} if r.cfg.use_vae else {}),
+         "norm": {"proprio": r.normalizer["proprio"], "ref": r.normalizer["ref"]}}
+        for r in loaded])
+    groups = [robot.group_index(str(r.cfg.groups).split(",")[0]) for r in loaded]
+    return frozen, loaded[0].cfg, groups
+
+
+class GateAgent:
+    frozen_keys = ("experts",)
+
+    def __init__(self, num_experts, expert: expert_lib.ExpertAgent, *, mode="top1",
+                 expert_groups=None, load_frozen=None, init_std=0.1):
+        if mode not in MODES:
+            raise ValueError(f"gate mode {mode!r}: expected one of {MODES}")
+        self.num_experts = num_experts
+        self.expert = expert
+        self.mode = mode
+        self.gate = Gate(num_experts)
+        self.critic = Critic()
+        # group index -> expert index, for the oracle (-1: no expert of that group: use 0)
+        groups = list(expert_groups or range(num_experts))
+        self.expert_of_group = jnp.asarray(
+            [groups.index(g) if g in groups else 0 for g in range(len(robot.EXPERT_GROUPS))], jnp.int32)
+        self._load_frozen = load_frozen
+        self.log_init_std = float(jnp.log(init_std))
+
+    # ------------------------------------------------------------ setup
+
+    def init(self, key, obs: Observation):
+        if self._load_frozen is None:
+            raise ValueError("this gate agent was built without expert runs (cfg.experts)")
+        frozen = self._load_frozen()
+        k1, k2 = jax.random.split(key)
+        params = {"gate": self.gate.init(k1, obs.proprio, obs.ref),
+                  "critic": self.critic.init(k2, obs.critic), "experts": frozen}
+        if self.mode == "top2":
+            params["log_std"] = jnp.full((robot.NUM_JOINTS,), self.log_init_std)
+        return params
+
+    init_normalizer = staticmethod(expert_lib.ExpertAgent.init_normalizer)
+    update_normalizer = staticmethod(expert_lib.ExpertAgent.update_normalizer)
+
+    # ------------------------------------------------------------ forward
+
+    def expert_actions(self, params, obs: Observation):
+        """Every expert's deployed action, (..., K, 29); no gradient reaches the experts."""
+        ex = params["experts"]
+
+        def one(p):
+            sub = {k: v for k, v in p.items() if k != "norm"}
+            return self.expert.deterministic(sub, p["norm"], obs)
+
+        return jax.lax.stop_gradient(jax.vmap(one, out_axes=-2)(ex))
+
+    def logits(self, params, norm, obs: Observation):
+        p = norm_lib.normalize(norm["proprio"], obs.proprio)
+        r = norm_lib.normalize(norm["ref"], obs.ref)
+        return self.gate.apply(params["gate"], p, r)
+
+    def choice(self, params, norm, obs: Observation):
+        """The expert in use: argmax of the gate (oracle: the labelled group's expert)."""
+        if self.mode == "oracle":
+            return self.expert_of_group[obs.group]
+        return jnp.argmax(self.logits(params, norm, obs), axis=-1).astype(jnp.int32)
+
+    def _top2_weights(self, logits):
+        """Softmax over the two highest logits, zero elsewhere: (..., K), sums to 1."""
+        top = jax.lax.top_k(logits, 2)[1]
+        mask = jax.nn.one_hot(top, self.num_experts).sum(-2) > 0
+        return jax.nn.softmax(jnp.where(mask, logits, -jnp.inf), axis=-1)
+
+    def _fuse(self, weights, actions):
+        return jnp.einsum("...k,...kj->...j", weights, actions)
+
+    def _select(self, choice, actions):
+        return self._fuse(jax.nn.one_hot(choice, self.num_experts, dtype=actions.dtype), actions)
+
+    def deterministic(self, params, norm, obs: Observation):
+        actions = self.expert_actions(params, obs)
+        if self.mode == "top2":
+            return self._fuse(self._top2_weights(self.logits(params, norm, obs)), actions)
+        return self._select(self.choice(params, norm, obs), actions)
+
+    def sample(self, params, norm, obs: Observation, key):
+        actions = self.expert_actions(params, obs)
+        logits = self.logits(params, norm, obs)
+        if self.mode == "top2":
+            mean = self._fuse(self._top2_weights(logits), actions)
+            log_std = jnp.broadcast_to(params["log_std"], mean.shape)
+            action = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+            choice = jnp.argmax(logits, axis=-1).astype(jnp.int32)
+            return (action, {"choice": choice, "expert_actions": actions},
+                    losses.gaussian_log_prob(action, mean, log_std))
+        if self.mode == "oracle":
+            choice = self.expert_of_group[obs.group]
+            return self._select(choice, actions), {"choice": choice}, jnp.zeros(())
+        choice = jax.random.categorical(key, logits).astype(jnp.int32)
+        logp = jax.nn.log_softmax(logits)[choice]
+        return self._select(choice, actions), {"choice": choice}, logp
+
+    def evaluate(self, params, norm, obs: Observation, extras, action):
+        logits = self.logits(params, norm, obs)
+        if self.mode == "top2":
+            mean = self._fuse(self._top2_weights(logits), extras["expert_actions"])
+            log_std = jnp.broadcast_to(params["log_std"], mean.shape)
+            return (losses.gaussian_log_prob(action, mean, log_std),
+                    losses.gaussian_entropy(log_std), jnp.zeros(()), {})
+        if self.mode == "oracle":
+            zero = jnp.zeros(logits.shape[:-1])
+            return zero, zero, jnp.zeros(()), {}
+        logp_all = jax.nn.log_softmax(logits)
+        logp = jnp.take_along_axis(logp_all, extras["choice"][..., None], -1)[..., 0]
+        entropy = -jnp.sum(jnp.exp(logp_all) * logp_all, -1)
+        return logp, entropy, jnp.zeros(()), {}
+
+    def value(self, params, norm, critic_obs):
+        return self.critic.apply(params["critic"], norm_lib.normalize(norm["critic"], critic_obs))
+
+    # ------------------------------------------------------------ logging
+
+    def rollout_metrics(self, traj, axis_name, dt):
+        return choice_metrics(traj.extras["choice"], traj.obs.group,
+                              traj.terminated | traj.truncated, self.num_experts, axis_name, dt)
+
+
+def choice_metrics(choice, group, done, num_experts, axis_name, dt):
+    """Share of steps of each ground-truth group that chose each expert, and switches/s.
+
+    choice, group, done: (T, N). A switch is a change of expert between consecutive steps
+    of one episode (not across a reset)."""
+    total = lambda x: jax.lax.psum(jnp.sum(x), axis_name)  # noqa: E731
+    out = {}
+    for g, gname in enumerate(robot.EXPERT_GROUPS):
+        in_g = (group == g).astype(jnp.float32)
+        n = total(in_g)
+        for k in range(num_experts):
+            share = total(in_g * (choice == k)) / jnp.maximum(n, 1.0)
+            out[f"gate/{gname}_expert{k}"] = jnp.where(n > 0, share, jnp.nan)
+    same_episode = ~done[:-1]
+    switched = (choice[1:] != choice[:-1]) & same_episode
+    out["gate/switches_per_s"] = total(switched) / jnp.maximum(total(same_episode), 1.0) / dt
+    return out
+
+
+def gate_config(mode="top1", name="gate"):
+    """Stage-III config: the expert stage's env, reward, randomisation, sampling and PPO."""
+    c = expert_lib.expert_config(groups=robot.EXPERT_GROUPS, name=name)
+    c.stage = "gate"
+    c.gate_mode = mode
+    c.experts = ""                   # comma-separated expert run folders, in gate-output order
+    c.expert_groups = ""             # filled from the experts at training start (for loading)
+    c.expert_use_vae = True          # likewise: the experts' architecture
+    c.num_updates = 229              # ~150 M env steps at 32768 envs x 20 (paper)
+    c.use_vae = False                # the gate itself has no prior; experts keep theirs
+    return c
+
+
+def resolve_config(cfg):
+    """Fill `expert_groups` from the expert runs (called once, before training)."""
+    _, ecfg, groups = load_experts(expert_dirs(cfg))
+    cfg.expert_groups = ",".join(robot.EXPERT_GROUPS[g] for g in groups)
+    cfg.expert_use_vae = bool(ecfg.use_vae)
+    return cfg
+
+
+def make_agent(cfg: ml_collections.ConfigDict, *, load=True) -> GateAgent:
+    """The gate agent of a config. Its experts' architecture comes from the config's
+    first expert run when that folder exists, else from the config itself (a loaded
+    checkpoint carries the experts' parameters)."""
+    dirs = expert_dirs(cfg)
+    groups_txt = [g for g in str(cfg.get("expert_groups", "")).split(",") if g]
+    groups = [robot.group_index(g) for g in groups_txt] or None
+    from pathlib import Path
+
+    from telegate_jax.stages.runs import load_config
+
+    first = Path(dirs[0])
+    if (first / "config.json").is_file():
+        expert = expert_lib.make_agent(load_config(first))
+    else:
+        expert = expert_lib.ExpertAgent(alpha=cfg.env.alpha, use_vae=bool(cfg.expert_use_vae))
+    loader = (lambda: load_experts(dirs)[0]) if load else None
+    return GateAgent(len(dirs), expert, mode=cfg.get("gate_mode", "top1"), expert_groups=groups,
+                     load_frozen=loader)

@@ -1,0 +1,217 @@
+"""Gate stage and the expert-integration baselines."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import train_helpers
+
+from telegate_jax import robot
+from telegate_jax.envs.tracking import TrackingEnv
+from telegate_jax.ppo import runner
+from telegate_jax.stages import gate, runs
+
+GROUPS = train_helpers.EXPERT_GROUPS
+
+
+def _tiny(cfg, **kw):
+    base = train_helpers.tiny_config()
+    for k in ("num_envs", "unroll_length", "num_minibatches", "update_epochs", "checkpoint_every",
+              "tensorboard"):
+        cfg[k] = base[k]
+    cfg.num_updates = 2
+    for k, v in kw.items():
+        cfg[k] = v
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def gate_setup(tiny_expert_runs):
+    cfg = _tiny(gate.gate_config(), experts=",".join(str(tiny_expert_runs[g]) for g in GROUPS))
+    gate.resolve_config(cfg)
+    env = TrackingEnv(cfg.env)
+    lib = train_helpers.two_group_library()
+    params = env.default_params(lib)
+    state = jax.jit(lambda p, L, k: env.reset_batch(p, L, k, 6))(
+        params, lib.to_device(), jax.random.PRNGKey(3))
+    return cfg, env, lib, state.obs
+
+
+def _agent(cfg, mode, obs):
+    c = cfg.copy_and_resolve_references()
+    c.gate_mode = mode
+    agent = runs.make_agent(c)
+    return agent, agent.init(jax.random.PRNGKey(0), jax.tree_util.tree_map(lambda x: x[:1], obs))
+
+
+@pytest.fixture(scope="module")
+def obs(gate_setup):
+    return gate_setup[3]
+
+
+def test_stacked_experts_give_each_experts_own_action(gate_setup, obs, tiny_expert_runs):
+    cfg = gate_setup[0]
+    agent, params = _agent(cfg, "top1", obs)
+    actions = agent.expert_actions(params, obs)            # (envs, K, 29)
+    for k, g in enumerate(GROUPS):
+        run = runs.load_run(tiny_expert_runs[g])
+        own = run.agent.deterministic(run.params, run.normalizer, obs)
+        np.testing.assert_allclose(actions[:, k], own, atol=1e-6)
+        # the one-hot contraction returns exactly (bitwise) the chosen expert's action
+        chosen = agent._select(jnp.full(obs.group.shape, k), actions)
+        np.testing.assert_array_equal(chosen, actions[:, k])
+
+
+def test_argmax_evaluation_is_deterministic(gate_setup, obs):
+    agent, params = _agent(gate_setup[0], "top1", obs)
+    norm = agent.init_normalizer(obs)
+    a1, a2 = agent.deterministic(params, norm, obs), agent.deterministic(params, norm, obs)
+    np.testing.assert_array_equal(a1, a2)
+    k = np.argmax(np.asarray(agent.logits(params, norm, obs)), -1)
+    np.testing.assert_array_equal(agent.choice(params, norm, obs), k)
+    np.testing.assert_array_equal(a1, np.asarray(agent.expert_actions(params, obs))[np.arange(len(k)), k])
+
+
+def test_oracle_picks_the_labelled_expert(gate_setup, obs):
+    agent, params = _agent(gate_setup[0], "oracle", obs)
+    norm = agent.init_normalizer(obs)
+    groups = np.asarray(obs.group)
+    assert set(groups.tolist()) == {robot.group_index(g) for g in GROUPS}  # both groups present
+    expected = [GROUPS.index(robot.EXPERT_GROUPS[g]) for g in groups]
+    np.testing.assert_array_equal(agent.choice(params, norm, obs), expected)
+
+
+def test_top2_weights_sum_to_one_over_two_experts():
+    agent = gate.GateAgent(4, None, mode="top2")
+    logits = jax.random.normal(jax.random.PRNGKey(0), (64, 4))
+    w = np.asarray(agent._top2_weights(logits))
+    np.testing.assert_allclose(w.sum(-1), 1.0, atol=1e-6)
+    assert ((w > 0).sum(-1) == 2).all()
+    top2 = np.argsort(np.asarray(logits), -1)[:, -2:]
+    assert (np.take_along_axis(w, top2, -1) > 0).all()
+
+
+def test_choice_metrics_count_switches_within_episodes():
+    choice = jnp.asarray([[0, 1], [1, 1], [1, 0], [0, 0]])  # (T=4, N=2)
+    group = jnp.zeros((4, 2), jnp.int32)
+    done = jnp.asarray([[False, False], [False, True], [False, False], [False, False]])
+    m = jax.jit(lambda c, g, d: jax.shard_map(
+        lambda c, g, d: gate.choice_metrics(c, g, d, 2, "data", 0.02),
+        mesh=jax.sharding.Mesh(np.array(jax.devices()[:1]), ("data",)),
+        in_specs=(jax.sharding.PartitionSpec(),) * 3, out_specs=jax.sharding.PartitionSpec(),
+        check_vma=False)(c, g, d))(choice, group, done)
+    # env 0 switches 0->1, 1->1, 1->0: 2 of 3; env 1: 1->1, (reset), 0->0: 0 of 2 pairs
+    assert float(m["gate/switches_per_s"]) == pytest.approx(2 / 5 / 0.02)
+    assert float(m["gate/walk_run_expert0"]) == pytest.approx(4 / 8)
+    assert np.isnan(float(m["gate/jump_expert0"]))
+
+
+def test_gate_training_leaves_experts_bitwise_unchanged(gate_setup, tmp_path, session_compiled):
+    cfg, env, lib, _ = gate_setup
+    agent = runs.make_agent(cfg)
+    summary, ts = runner.run(cfg, env, agent, lib, tmp_path / "gate", quiet=True,
+                             compiled=session_compiled)
+    assert summary["updates"] == 2
+    frozen = agent._load_frozen()
+    for a, b in zip(jax.tree_util.tree_leaves(frozen), jax.tree_util.tree_leaves(ts.params["experts"]),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    init = agent.init(jax.random.split(jax.random.PRNGKey(cfg.seed), 4)[2],
+                      jax.tree_util.tree_map(lambda x: x[:1], ts.env_state.obs))
+    moved = [not np.array_equal(a, b) for a, b in zip(jax.tree_util.tree_leaves(init["gate"]),
+                                                       jax.tree_util.tree_leaves(ts.params["gate"]))]
+    assert any(moved), "the gate did not train"
+    final = summary["final"]
+    assert np.isfinite(final["gate/switches_per_s"])
+    assert final["gate/walk_run_expert0"] + final["gate/walk_run_expert1"] == pytest.approx(1.0)
+    # the run loads back, without the expert folders, and acts like the trained state
+    loaded = runs.load_run(tmp_path / "gate")
+    obs = ts.env_state.obs
+    np.testing.assert_array_equal(
+        loaded.agent.deterministic(loaded.params, loaded.normalizer, obs),
+        agent.deterministic(ts.params, ts.normalizer, obs))
+
+
+BASELINES = {  # config file, needs the expert runs, extra overrides
+    "top2": ("top2.py", True, {}),
+    "oracle": ("oracle.py", True, {}),
+    "dagger": ("dagger.py", True, {}),
+    "single": ("single.py", False, {}),
+    "moe": ("moe.py", False, {}),
+    "random_partition": ("random_partition.py", False, {"partition_parts": 2, "partition_index": 1}),
+}
+
+
+def _experiment(name):
+    import importlib.util
+
+    from conftest import REPO
+
+    spec = importlib.util.spec_from_file_location(name, REPO / "experiments" / name)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.get_config()
+
+
+@pytest.mark.parametrize("name", sorted(BASELINES))
+def test_baseline_config_trains_with_the_one_trainer(name, tiny_expert_runs, tmp_path, session_compiled):
+    """Each baseline: its experiments/ config, the CLI's library and agent setup, one update
+    of the shared PPO runner, a run that loads back."""
+    file, needs_experts, extra = BASELINES[name]
+    cfg = _tiny(_experiment(file), num_updates=1, **extra)
+    if needs_experts:
+        cfg.experts = ",".join(str(tiny_expert_runs[g]) for g in GROUPS)
+        gate.resolve_config(cfg)
+    lib = _library(cfg)
+    agent = runs.make_agent(cfg)
+    summary, ts = runner.run(cfg, TrackingEnv(cfg.env), agent, lib, tmp_path / name, quiet=True,
+                             compiled=session_compiled)
+    assert summary["updates"] == 1 and np.isfinite(summary["final"]["loss/total"])
+    loaded = runs.load_run(tmp_path / name)
+    assert type(loaded.agent) is type(agent)
+    np.testing.assert_allclose(loaded.agent.deterministic(loaded.params, loaded.normalizer, ts.env_state.obs),
+                               agent.deterministic(ts.params, ts.normalizer, ts.env_state.obs), atol=1e-6)
+    if name == "dagger":
+        assert "distill/kl" in summary["final"]
+    if name == "random_partition":
+        assert lib.num_clips == 1
+
+
+def _library(cfg):
+    """train.load_library's selection and partition, applied to the two-group library."""
+    lib = train_helpers.two_group_library()
+    groups = [g for g in cfg.groups.split(",") if g]
+    lib = lib.select_groups(groups)
+    if cfg.get("partition_parts", 0):
+        lib = lib.random_partition(cfg.partition_parts, cfg.partition_index, cfg.partition_seed)
+    return lib
+
+
+def test_gate_cli_sets_up_the_run(tiny_expert_runs, tmp_path):
+    """The gate through `python -m telegate_jax.train`: experts resolved, config written,
+    envs reset (0 updates: the update itself is exercised in-process above)."""
+    import os
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    from telegate_jax.motion import library
+
+    lib_path = tmp_path / "lib.npz"
+    library.save(train_helpers.two_group_library(), lib_path)
+    args = [sys.executable, "-m", "telegate_jax.train", "--config", str(REPO / "experiments/gate.py"),
+            "--motions", str(lib_path), "--run_dir", str(tmp_path / "gate"),
+            "--config.experts=" + ",".join(str(tiny_expert_runs[g]) for g in GROUPS)]
+    base = train_helpers.tiny_config()
+    args += [f"--config.{k}={base[k]}" for k in ("num_envs", "unroll_length", "num_minibatches",
+                                                 "update_epochs", "checkpoint_every", "tensorboard")]
+    args += ["--config.num_updates=0"]
+    out = subprocess.run(args, capture_output=True, text=True, env={**os.environ, "JAX_PLATFORMS": "cpu"},
+                         timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "done: 0 updates" in out.stdout
+    assert runs.load_config(tmp_path / "gate").expert_groups == ",".join(GROUPS)
+    bad = subprocess.run(args[:-1] + ["--config.experts=" + str(tmp_path / "missing")],
+                         capture_output=True, text=True, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert bad.returncode == 2 and "missing" in bad.stderr
