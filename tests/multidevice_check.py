@@ -23,6 +23,11 @@ def one_update(mesh, cfg, env, agent, lib):
     ts = runner.init_state(env, agent, cfg, params, lib.to_device(), mesh)
     fn = train.compile_update(env, agent, cfg, train.make_optimizer(cfg), mesh, ts)
     ts, metrics = fn(ts, params, lib.to_device())
+    # replicated leaves must hold bitwise the same values on every device after the update
+    for leaf in jax.tree_util.tree_leaves((ts.params, ts.opt_state, ts.normalizer)):
+        shards = [np.asarray(s.data) for s in leaf.addressable_shards]
+        for other in shards[1:]:
+            np.testing.assert_array_equal(shards[0], other)
     return jax.device_get(ts), jax.device_get(metrics)
 
 
