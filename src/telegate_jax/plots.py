@@ -52,6 +52,130 @@ def learning_curve(run_dirs, out) -> Path:
     return out
 
 
+
+# ---------------------------------------------------------------- evaluation figures
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, out) -> Path:
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    fig.clf()
+    return out
+
+
+def sr_vs_threshold(thresholds, curves: dict, out) -> Path:
+    """SR (%) against the body-error threshold (m), one curve per run ({name: {"mean": [...],
+    "std": [...]}}), shaded +- std over seeds: the paper's success-rate figure."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    x = [float(t) for t in thresholds]
+    for name, c in curves.items():
+        mean = [100.0 * v for v in c["mean"]]
+        std = [100.0 * v for v in c["std"]]
+        ax.plot(x, mean, marker="o", ms=3, label=name)
+        ax.fill_between(x, [m - s for m, s in zip(mean, std)], [m + s for m, s in zip(mean, std)], alpha=0.2)
+    ax.set_xlabel("failure threshold on the tracked-body error (m)")
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(-2, 102)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = _save(fig, out)
+    plt.close(fig)
+    return path
+
+
+SWITCH_JOINTS = ("left_hip_pitch_joint", "left_knee_joint", "waist_pitch_joint",
+                 "left_shoulder_pitch_joint", "right_elbow_joint")
+
+
+def expert_switching(t, q_target, choice, num_experts: int, out, title="", joints=SWITCH_JOINTS) -> Path:
+    """A clip's target joint positions (deg) over time with the expert in use as the
+    background colour: do the commands jump when the gate switches?"""
+    import numpy as np
+
+    from telegate_jax import robot
+
+    plt = _pyplot()
+    t, q, ch = np.asarray(t), np.degrees(np.asarray(q_target)), np.asarray(choice)
+    fig, ax = plt.subplots(figsize=(10, 4))
+    colours = plt.get_cmap("Pastel1" if num_experts <= 9 else "tab20")
+    dt = float(t[1] - t[0]) if len(t) > 1 else 0.02
+    start = 0
+    for i in range(1, len(ch) + 1):
+        if i == len(ch) or ch[i] != ch[start]:
+            ax.axvspan(t[start] - dt / 2, t[i - 1] + dt / 2, color=colours(int(ch[start]) % 9), lw=0)
+            start = i
+    for name in joints:
+        ax.plot(t, q[:, robot.joint_index(name)], lw=1.2, label=name.replace("_joint", ""))
+    from matplotlib.patches import Patch
+
+    handles = ax.get_legend_handles_labels()[0] + [
+        Patch(color=colours(k % 9), label=f"expert {k}") for k in range(num_experts)]
+    ax.legend(handles=handles, fontsize=7, ncol=2, loc="upper right")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("target joint position (deg)")
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = _save(fig, out)
+    plt.close(fig)
+    return path
+
+
+VAE_JOINTS = ("left_hip_pitch_joint", "left_knee_joint", "left_shoulder_pitch_joint")
+
+
+def vae_prediction(traces: dict, out, *, dt=0.02, offsets=(5, 10, 20), title="",
+                   joints=VAE_JOINTS) -> Path:
+    """Predicted versus true future reference (the farthest offset of M_t^+) for one clip
+    per category: pelvis height and a few joints. traces: {category: {"pred", "future":
+    (T, 3, 70), "alive": (T,)}}."""
+    import numpy as np
+
+    from telegate_jax import robot
+    from telegate_jax.envs.observations import REF_LAYOUT
+
+    plt = _pyplot()
+    cols = [("pelvis height (m)", REF_LAYOUT["pelvis_height"][0], 1.0)] + [
+        (f"{n.replace('_joint', '')} (deg)", REF_LAYOUT["joint_pos"][0] + robot.joint_index(n), 180 / np.pi)
+        for n in joints]
+    rows = list(traces)
+    fig, axes = plt.subplots(len(rows), len(cols), figsize=(3.2 * len(cols), 2.2 * len(rows) + 0.6),
+                             squeeze=False)
+    k = len(offsets) - 1
+    for i, cat in enumerate(rows):
+        tr = traces[cat]
+        n = max(int(np.asarray(tr["alive"]).sum()), 1)
+        t = (np.arange(n) + offsets[k]) * dt
+        for j, (label, idx, scale) in enumerate(cols):
+            ax = axes[i, j]
+            ax.plot(t, np.asarray(tr["future"])[:n, k, idx] * scale, lw=1.2, label="true")
+            ax.plot(t, np.asarray(tr["pred"])[:n, k, idx] * scale, lw=1.0, ls="--", label="VAE")
+            ax.grid(alpha=0.3)
+            if i == 0:
+                ax.set_title(label, fontsize=9)
+            if j == 0:
+                ax.set_ylabel(cat, fontsize=9)
+            if i == len(rows) - 1:
+                ax.set_xlabel(f"time of the predicted frame t+{offsets[k]} (s)", fontsize=8)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    path = _save(fig, out)
+    plt.close(fig)
+    return path
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m telegate_jax.plots", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
