@@ -142,49 +142,45 @@ BASELINES = {  # config file, needs the expert runs, extra overrides
 }
 
 
-def _experiment(name):
-    import importlib.util
+@pytest.mark.parametrize("name", sorted(BASELINES))
+def test_baseline_config_trains_through_the_cli(name, tiny_expert_runs, tmp_path):
+    """Each baseline: its experiments/ config through `python -m telegate_jax.train` (a
+    fresh process each: the compiles of six different programs stay out of the test
+    process), one update of the shared PPO runner, a run that loads back."""
+    import csv
+    import os
+    import subprocess
+    import sys
 
     from conftest import REPO
 
-    spec = importlib.util.spec_from_file_location(name, REPO / "experiments" / name)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.get_config()
+    from telegate_jax.motion import library
 
-
-@pytest.mark.parametrize("name", sorted(BASELINES))
-def test_baseline_config_trains_with_the_one_trainer(name, tiny_expert_runs, tmp_path, session_compiled):
-    """Each baseline: its experiments/ config, the CLI's library and agent setup, one update
-    of the shared PPO runner, a run that loads back."""
     file, needs_experts, extra = BASELINES[name]
-    cfg = _tiny(_experiment(file), num_updates=1, **extra)
+    lib_path = tmp_path / "lib.npz"
+    library.save(train_helpers.two_group_library(), lib_path)
+    args = [sys.executable, "-m", "telegate_jax.train", "--config", str(REPO / "experiments" / file),
+            "--motions", str(lib_path), "--run_dir", str(tmp_path / name)]
     if needs_experts:
-        cfg.experts = ",".join(str(tiny_expert_runs[g]) for g in GROUPS)
-        gate.resolve_config(cfg)
-    lib = _library(cfg)
-    agent = runs.make_agent(cfg)
-    summary, ts = runner.run(cfg, TrackingEnv(cfg.env), agent, lib, tmp_path / name, quiet=True,
-                             compiled=session_compiled)
-    assert summary["updates"] == 1 and np.isfinite(summary["final"]["loss/total"])
+        args.append("--config.experts=" + ",".join(str(tiny_expert_runs[g]) for g in GROUPS))
+    base = train_helpers.tiny_config()
+    tiny = {k: base[k] for k in ("num_envs", "unroll_length", "num_minibatches", "update_epochs",
+                                 "checkpoint_every", "tensorboard")}
+    args += [f"--config.{k}={v}" for k, v in {**tiny, "num_updates": 1, **extra}.items()]
+    out = subprocess.run(args, capture_output=True, text=True, env={**os.environ, "JAX_PLATFORMS": "cpu"},
+                         timeout=1200)
+    assert out.returncode == 0, out.stderr[-3000:]
     loaded = runs.load_run(tmp_path / name)
-    assert type(loaded.agent) is type(agent)
-    np.testing.assert_allclose(loaded.agent.deterministic(loaded.params, loaded.normalizer, ts.env_state.obs),
-                               agent.deterministic(ts.params, ts.normalizer, ts.env_state.obs), atol=1e-6)
+    assert loaded.step == 1
+    expected = {"dagger": "DaggerAgent", "moe": "MoEAgent", "single": "ExpertAgent",
+                "random_partition": "ExpertAgent"}.get(name, "GateAgent")
+    assert type(loaded.agent).__name__ == expected
+    row = next(csv.DictReader(open(tmp_path / name / "metrics.csv")))
+    assert np.isfinite(float(row["loss/total"]))
     if name == "dagger":
-        assert "distill/kl" in summary["final"]
+        assert np.isfinite(float(row["distill/kl"]))
     if name == "random_partition":
-        assert lib.num_clips == 1
-
-
-def _library(cfg):
-    """train.load_library's selection and partition, applied to the two-group library."""
-    lib = train_helpers.two_group_library()
-    groups = [g for g in cfg.groups.split(",") if g]
-    lib = lib.select_groups(groups)
-    if cfg.get("partition_parts", 0):
-        lib = lib.random_partition(cfg.partition_parts, cfg.partition_index, cfg.partition_seed)
-    return lib
+        assert "motions: 1 clips" in out.stderr  # one of the two clips in its half
 
 
 def test_gate_cli_sets_up_the_run(tiny_expert_runs, tmp_path):
