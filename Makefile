@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 export JAX_PLATFORMS ?= cpu
 
-.PHONY: install system-deps test test-fast lint bench demo synth clean
+.PHONY: install system-deps test test-fast lint bench bench-teleop demo synth clean
 
 install: system-deps
 	$(PY) -m venv $(VENV)
@@ -32,6 +32,10 @@ lint:
 
 bench:
 	$(BIN)/python -m telegate_jax.envs.bench --num-envs 8 32 --steps 20 --motions ../shared/motions/g1_moves/csv/M_ShortMove14.csv --fps 60
+
+# numpy-only deploy latency of a gated 4-expert policy (bench/deploy.md)
+bench-teleop:
+	$(BIN)/python bench/teleop_latency.py
 
 # The main job on the embedded default: train the smoke expert on synthetic walking (CPU).
 demo:
