@@ -21,8 +21,14 @@ system-deps:
 	  echo "warning: could not install libosmesa6; offscreen rendering will be skipped"; \
 	else echo "note: install libosmesa6 (Debian/Ubuntu) for offscreen rendering"; fi
 
+# Two processes: the pipeline tests (gate, evaluation, export, teleop) compile many
+# programs of their own; one process for everything ran into the kernel's memory-map limit.
+PIPELINE_TESTS := tests/test_gate.py tests/test_evaluate.py tests/test_render.py tests/test_export.py \
+	tests/test_teleop.py
+
 test:
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q $(foreach t,$(PIPELINE_TESTS),--ignore=$(t))
+	$(BIN)/python -m pytest -q $(PIPELINE_TESTS)
 
 test-fast:
 	$(BIN)/python -m pytest -q -m "not slow"

@@ -44,3 +44,18 @@ def tiny_expert_runs(tmp_path_factory, session_compiled):
     import train_helpers
 
     return train_helpers.train_tiny_experts(tmp_path_factory.mktemp("experts"), session_compiled)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _free_compiled_programs():
+    """Drop JAX's in-memory executables after each test module. Every loaded XLA CPU
+    executable keeps memory mappings; a whole suite in one process reached the kernel's
+    map-count limit (vm.max_map_count, 65530) and segfaulted inside an XLA compile. The
+    persistent compilation cache makes a later recompile of a dropped program cheap."""
+    yield
+    import gc
+
+    import jax
+
+    jax.clear_caches()
+    gc.collect()
