@@ -120,3 +120,28 @@ def test_normalizer_matches_numpy_and_merges_batches():
     both = np.concatenate([a, b])
     np.testing.assert_allclose(s.mean, both.mean(0), rtol=1e-5)
     np.testing.assert_allclose(s.std, np.sqrt(both.var(0) + norm_lib.EPS), rtol=1e-4)
+
+
+def test_net_precision_reaches_the_network_matmuls_only_on_gpu():
+    """`cfg.net_precision` is traced into the networks' dots (GPU); the CPU ignores it, and
+    dots traced outside the context keep the process-wide precision."""
+    import ml_collections
+
+    from telegate_jax.ppo import train
+
+    cfg = ml_collections.ConfigDict({"net_precision": "BF16_BF16_F32_X3"})
+    x = jnp.ones((8, 8))
+
+    def lowered(backend):
+        def f(a):
+            with train.net_precision(cfg, backend):
+                inside = a @ a
+            return inside, a @ (2 * a)  # the second: outside, like the physics
+        return [ln for ln in jax.jit(f).lower(x).as_text().splitlines() if "dot_general" in ln]
+
+    gpu = lowered("gpu")
+    assert len(gpu) == 2 and "bf16" in gpu[0] and "bf16" not in gpu[1]
+    assert not any("bf16" in ln for ln in lowered("cpu"))
+    assert not any("bf16" in ln for ln in lowered(None))  # this CPU machine: a no-op
+    cfg.net_precision = ""
+    assert not any("bf16" in ln for ln in lowered("gpu"))

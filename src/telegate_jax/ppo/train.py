@@ -23,6 +23,7 @@ host feeds its local shard; not exercised by the tests).
 
 from __future__ import annotations
 
+import contextlib
 from typing import Any
 
 import jax
@@ -76,15 +77,31 @@ def _split_per_env(keys):
     return pair[:, 0], pair[:, 1]
 
 
-def rollout(env, agent, params, norm, env_params, library, env_state, policy_keys, length):
+def net_precision(cfg, backend: str | None = None):
+    """A context for tracing the networks' matmuls at `cfg.net_precision` (a
+    `jax.default_matmul_precision` value or `DotAlgorithmPreset` name); the physics,
+    traced outside it, keeps the process-wide setting (`highest` on the GPU: MJX's
+    solver needs float32). GPU only: the CPU computes float32 whatever is asked and
+    XLA:CPU rejects some algorithms, so there it is a no-op."""
+    value = cfg.get("net_precision", "")
+    if not value or (backend or jax.default_backend()) != "gpu":
+        return contextlib.nullcontext()
+    return jax.default_matmul_precision(value)
+
+
+def rollout(env, agent, params, norm, env_params, library, env_state, policy_keys, length,
+            nets=contextlib.nullcontext):
+    """`nets`: a context factory the agent's forwards are traced under (see net_precision)."""
     def step(carry, _):
         state, keys = carry
         keys, k_act = _split_per_env(keys)
-        action, extras, logp = jax.vmap(agent.sample, in_axes=(None, None, 0, 0))(
-            params, norm, state.obs, k_act)
+        with nets():
+            action, extras, logp = jax.vmap(agent.sample, in_axes=(None, None, 0, 0))(
+                params, norm, state.obs, k_act)
         nxt = env.step_batch(env_params, library, state, action)
-        value = agent.value(params, norm, state.obs.critic)
-        bootstrap = agent.value(params, norm, nxt.final_critic)
+        with nets():
+            value = agent.value(params, norm, state.obs.critic)
+            bootstrap = agent.value(params, norm, nxt.final_critic)
         tr = Transition(obs=state.obs, extras=extras, action=action, logp=logp,
                         reward=nxt.reward, terminated=nxt.terminated, truncated=nxt.truncated,
                         value=value, bootstrap=bootstrap, segment=state.segment,
@@ -117,9 +134,13 @@ def _loss(agent, cfg, axis_name, params, norm, batch):
 def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
     """The per-device update; wrap with `shard_map` (see `Trainer`)."""
     T, M = cfg.unroll_length, cfg.num_minibatches
-    loss_and_grad = jax.value_and_grad(
-        lambda train_p, frozen, norm, batch: _loss(agent, cfg, axis_name, {**frozen, **train_p},
-                                                   norm, batch), has_aux=True)
+    nets = lambda: net_precision(cfg)  # noqa: E731
+
+    def loss(train_p, frozen, norm, batch):
+        with nets():
+            return _loss(agent, cfg, axis_name, {**frozen, **train_p}, norm, batch)
+
+    loss_and_grad = jax.value_and_grad(loss, has_aux=True)
 
     def sgd_step(carry, batch):
         params, opt_state = carry
@@ -137,7 +158,7 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
             ts.curriculum, jnp.asarray(library.seg_length, jnp.float32) / library.fps,
             cfg.curriculum_gamma, cfg.curriculum_beta))
         env_state, policy_keys, traj = rollout(env, agent, ts.params, ts.normalizer, env_params,
-                                               library, ts.env_state, ts.policy_keys, T)
+                                               library, ts.env_state, ts.policy_keys, T, nets)
         adv, returns = losses.compute_gae(traj.reward, traj.value, traj.bootstrap,
                                           traj.terminated, traj.truncated, cfg.gamma, cfg.gae_lambda)
         data = {"obs": traj.obs, "extras": traj.extras, "action": traj.action, "logp": traj.logp,

@@ -140,6 +140,7 @@ def expert_config(groups=("walk_run",), name="expert"):
     c.update_epochs = 4
     c.num_minibatches = 32
     c.max_grad_norm = 1.0
+    c.net_precision = ""                 # networks' GPU matmul precision; see ppo.train.net_precision
     c.entropy_coef = 0.01
     c.value_coef = 0.5
     c.use_vae = True

@@ -1,0 +1,138 @@
+"""What the expert's networks cost per training update, at several matmul precisions.
+
+    python bench/net_precision.py --precisions float32 BF16_BF16_F32_X3 TF32_TF32_F32_X3 tensorfloat32
+
+Times, on the paper's shapes (32768 envs x 20 steps, 4 epochs x 32 minibatches of 20480):
+  * one SGD step (PPO + VAE loss, gradient, Adam) on a minibatch -> x 128 per update;
+  * the rollout's forwards (VAE encoder + actor sampling + 2 critic values) at 32768 envs
+    -> x 20 per update;
+and the gradient's relative error against the float32 one (same inputs, same params).
+The env itself is not run: random observations cost the networks what real ones do.
+Compare the per-update sum with the env's own time per update (envs.bench) to see what
+bounds the training/env ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def _observation(key, batch):
+    from telegate_jax.envs.observations import Observation
+
+    k = jax.random.split(key, 5)
+    n = lambda kk, *s: jax.random.normal(kk, (batch,) + s)  # noqa: E731
+    return Observation(proprio=n(k[0], 96), ref=n(k[1], 70), history=n(k[2], 5, 70),
+                       future=n(k[3], 3, 70), critic=n(k[4], 531),
+                       group=jnp.zeros((batch,), jnp.int32))
+
+
+def _time(fn, args, repeats):
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    compile_s = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return out, compile_s, float(np.median(times))
+
+
+def measure(precisions, minibatch=20480, rollout_envs=32768, repeats=10, steps_per_update=128,
+            unroll=20, backend=None):
+    from telegate_jax.ppo import train
+    from telegate_jax.stages import expert
+
+    cfg = expert.expert_config()
+    agent = expert.make_agent(cfg)
+    obs = _observation(jax.random.PRNGKey(0), minibatch)
+    one = jax.tree_util.tree_map(lambda x: x[:1], obs)
+    params = agent.init(jax.random.PRNGKey(1), one)
+    norm = agent.update_normalizer(agent.init_normalizer(one), obs)
+    keys = jax.random.split(jax.random.PRNGKey(2), 4)
+    batch = {"obs": obs, "extras": {"eps": jax.random.normal(keys[0], (minibatch, 32))},
+             "action": jax.random.normal(keys[1], (minibatch, 29)) * 0.3,
+             "logp": -jnp.abs(jax.random.normal(keys[2], (minibatch,))) - 20.0,
+             "advantages": jax.random.normal(keys[3], (minibatch,)),
+             "returns": jax.random.normal(keys[3], (minibatch,)) + 1.0}
+    roll_obs = _observation(jax.random.PRNGKey(3), rollout_envs)
+    roll_keys = jax.random.split(jax.random.PRNGKey(4), rollout_envs)
+    optimizer = train.make_optimizer(cfg)
+    opt_state = optimizer.init(params)
+
+    rows, ref_grads = [], None
+    for precision in precisions:  # the first is the reference for the gradient error
+        def sgd(p, o, b, _prec=precision):
+            c = cfg.copy_and_resolve_references()
+            c.net_precision = _prec
+            with train.net_precision(c, backend):
+                (loss, _), g = jax.value_and_grad(
+                    lambda q: train._loss(agent, c, None, q, norm, b), has_aux=True)(p)
+            updates, o = optimizer.update(g, o, p)
+            return loss, g, jax.tree_util.tree_map(jnp.add, p, updates), o
+
+        def forwards(p, ob, ks, _prec=precision):
+            c = cfg.copy_and_resolve_references()
+            c.net_precision = _prec
+            with train.net_precision(c, backend):
+                a, _, lp = jax.vmap(agent.sample, in_axes=(None, None, 0, 0))(p, norm, ob, ks)
+                return a, lp, agent.value(p, norm, ob.critic), agent.value(p, norm, ob.critic * 0.5)
+
+        try:
+            (loss, grads, *_), sgd_compile, sgd_s = _time(jax.jit(sgd), (params, opt_state, batch),
+                                                          repeats)
+            _, fwd_compile, fwd_s = _time(jax.jit(forwards), (params, roll_obs, roll_keys), repeats)
+        except Exception as e:  # noqa: BLE001 -- e.g. an algorithm this backend lacks: report it
+            rows.append({"precision": precision, "error": f"{type(e).__name__}: {str(e)[:300]}"})
+            print(json.dumps(rows[-1]), flush=True)
+            continue
+        flat = jnp.concatenate([x.ravel() for x in jax.tree_util.tree_leaves(grads)])
+        if ref_grads is None:
+            ref_grads, ref_loss = flat, loss
+        rel = float(jnp.linalg.norm(flat - ref_grads) / jnp.linalg.norm(ref_grads))
+        rows.append({"precision": precision, "sgd_step_ms": 1e3 * sgd_s, "rollout_fwd_ms": 1e3 * fwd_s,
+                     "per_update_s": steps_per_update * sgd_s + unroll * fwd_s,
+                     "learning_s": steps_per_update * sgd_s, "forwards_s": unroll * fwd_s,
+                     "compile_s": sgd_compile + fwd_compile,
+                     "grad_rel_err_vs_first": rel, "loss_abs_diff_vs_first": float(abs(loss - ref_loss))})
+        print(json.dumps(rows[-1]), flush=True)
+    return rows
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--precisions", nargs="+",
+                   default=["float32", "BF16_BF16_F32_X3", "TF32_TF32_F32_X3", "tensorfloat32"])
+    p.add_argument("--minibatch", type=int, default=20480)
+    p.add_argument("--rollout-envs", type=int, default=32768)
+    p.add_argument("--repeats", type=int, default=10)
+    p.add_argument("--json")
+    args = p.parse_args(argv)
+    from telegate_jax import jax_cache
+
+    jax_cache.enable()
+    print(f"device: {jax.devices()[0].device_kind}", flush=True)
+    rows = measure(args.precisions, args.minibatch, args.rollout_envs, args.repeats)
+    print(f"\n{'precision':<18} {'sgd step':>9} {'fwd 32k':>8} {'learn/upd':>9} {'fwd/upd':>8} "
+          f"{'total/upd':>9} {'grad err':>9}")
+    for r in rows:
+        if "error" in r:
+            print(f"{r['precision']:<18} {r['error']}")
+            continue
+        print(f"{r['precision']:<18} {r['sgd_step_ms']:7.1f}ms {r['rollout_fwd_ms']:6.1f}ms "
+              f"{r['learning_s']:8.2f}s {r['forwards_s']:7.2f}s {r['per_update_s']:8.2f}s "
+              f"{r['grad_rel_err_vs_first']:9.1e}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"device": jax.devices()[0].device_kind, "rows": rows}, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
