@@ -1,20 +1,25 @@
 #!/usr/bin/env bash
 # GPU session 3 (issues #5 and #7), one `run` call per subcommand:
-#   bench/gpu_session3.sh check         the networks' cost per update at several matmul
-#                                       precisions (bench/net_precision.py), then #7's GPU
-#                                       check: evaluate a run on the dance clips and render
-#                                       it offscreen through EGL (RUN, default .gpu_data/demo_run)
-#   bench/gpu_session3.sh ratio M       the env benchmark at 32768 envs (default profile),
-#                                       then an M-minute walk_run training (compile included)
-#                                       on the same machine: training/env ratio; it fills the
-#                                       compilation cache ($TELEGATE_JAX_CACHE) and packs it
-#                                       into $OUT/jaxcache.tar.* for a later machine
-#   bench/gpu_session3.sh train M       an M-minute run (bench/gpu_session2.sh train), after
-#                                       unpacking a carried .gpu_cache/jaxcache.tar.* if any
-#   bench/gpu_session3.sh session M     check + ratio in one call (see the case below)
-# NET_PRECISION sets the networks' matmul precision (--config.net_precision) for ratio/train.
-# Run from the project root on the GPU machine after `source .whl/prelude.sh`, with .whl
-# and .gpu_data carried (and .gpu_cache for train). Everything to keep goes to $OUT.
+#   bench/gpu_session3.sh check     #7's GPU check: evaluate a run (RUN, default
+#                                   .gpu_data/demo_run) on the dance clips and render it
+#                                   offscreen through EGL, side by side; then the networks'
+#                                   cost per update at several matmul precisions
+#                                   (bench/net_precision.py, MICRO_PRECISIONS)
+#   bench/gpu_session3.sh ratio     the env benchmark at 32768 envs (default profile) and the
+#                                   precision microbenchmark in the background while a walk_run
+#                                   training compiles, then that training until CALL_S seconds
+#                                   into the call: the training/env ratio on one machine; packs
+#                                   the compiled update into $OUT/jaxcache.tar.*; WITH_CHECK=1
+#                                   adds `check`'s evaluation and render to the background
+#                                   (after the env benchmark; they may overlap the first updates)
+#   bench/gpu_session3.sh train M   an M-minute walk_run run on the dance clips (compile
+#                                   included), after unpacking a carried
+#                                   .gpu_cache/jaxcache.tar.* (the ratio call's cache: with it
+#                                   an 8-minute run fits one 10-minute call)
+# NET_PRECISION sets the networks' matmul precision (--config.net_precision) for ratio/train;
+# the cache only fits a run of the same code, config, card and software.
+# Run from the project root on the GPU machine after `source .whl/prelude.sh`, with .whl,
+# .gpu_data and .gl carried (and .gpu_cache for train). Everything to keep goes to $OUT.
 set -o pipefail
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT"
@@ -39,67 +44,41 @@ pack_cache() {
       split -b 15M -d - "$OUT/jaxcache.tar."
 }
 
+# #7's GPU check: evaluate RUN on the dance clips and render it through EGL, side by side
+seven_check() {
+  local run=${RUN:-.gpu_data/demo_run} clip
+  mkdir -p /tmp/report
+  clip=$(ls "$MOTIONS"/*.npz | head -1)
+  stamp "render $clip (background)"
+  (XLA_PYTHON_CLIENT_PREALLOCATE=false MUJOCO_GL=${RENDER_GL:-egl} python -m telegate_jax.render --run "$run" \
+      --clip "$clip" --out /tmp/report/render.gif --seconds 4 --width 480 --height 360 \
+      > /tmp/report/render.log 2>&1; echo "render exit $?" >> /tmp/report/render.log) &
+  local render=$!
+  stamp "evaluate" && XLA_PYTHON_CLIENT_PREALLOCATE=false python -m telegate_jax.evaluate \
+      --run "$run" --motions "$MOTIONS" --seeds "${SEEDS:-2}" --out /tmp/report 2>&1 |
+      grep -v Warning | tee /tmp/report/evaluate.log
+  local rc=$?
+  wait $render
+  grep -v Warning /tmp/report/render.log | tail -5
+  stamp "#7 done"
+  return $rc
+}
+
 case "${1:-}" in
-  check)
-    run=${RUN:-.gpu_data/demo_run}
+  check)  # #7 first, then the microbenchmark
     unset MUJOCO_GL
     egl_setup
-    stamp "net precision" && python bench/net_precision.py --json "$OUT/net_precision.json" \
-        2>&1 | tee "$OUT/net_precision.log"
-    stamp "evaluate" && python -m telegate_jax.evaluate --run "$run" --motions "$MOTIONS" \
-        --seeds "${SEEDS:-2}" --out /tmp/report 2>&1 | tee /tmp/report.log
+    seven_check
     rc=$?
-    clip=$(ls "$MOTIONS"/*.npz | head -1)
-    stamp "render $clip" && MUJOCO_GL=egl python -m telegate_jax.render --run "$run" \
-        --clip "$clip" --out "$OUT/render.gif" --seconds 4 --width 480 --height 360 \
-        2>&1 | tee /tmp/render.log
-    rc=$((rc || $?))
-    cp /tmp/report.log /tmp/render.log /tmp/report/ 2>/dev/null
     tar -C /tmp -czf "$OUT/report.tgz" report
-    stamp "done"
-    exit $rc
-    ;;
-  session)  # everything but the long run, in one call of at most ~9.5 min:
-    # precision microbenchmark alone on the GPU; then, while the training compiles on the
-    # CPU (>= 4 min), the env benchmark, the evaluation and the render in the background
-    minutes=${2:?minutes}
-    t0=$(date +%s)
-    unset MUJOCO_GL
-    egl_setup
-    mkdir -p /tmp/ratio
     stamp "net precision" && python bench/net_precision.py --repeats 5 \
-        --precisions ${MICRO_PRECISIONS:-float32 BF16_BF16_F32_X3 TF32_TF32_F32_X3} \
-        --json "$OUT/net_precision.json" 2>&1 | tee /tmp/ratio/net_precision.log
-    # the fastest near-float32 algorithm that ran (single-pass TF32 is measured, not chosen)
-    NET_PRECISION=$(python -c "import json; r=[x for x in json.load(open('$OUT/net_precision.json'))['rows']
-if 'error' not in x and x['precision'] != 'tensorfloat32' and x['grad_rel_err_vs_first'] < 1e-3]; print(min(r, key=lambda x: x['per_update_s'])['precision'] if r else '')")
-    echo "$NET_PRECISION" > "$OUT/net_precision.txt"
-    stamp "chosen net precision: ${NET_PRECISION:-process-wide}"
-    (stamp "env benchmark"; XLA_PYTHON_CLIENT_PREALLOCATE=false python -m telegate_jax.envs.bench \
-        --profile default --num-envs 32768 --contacts whole --env-steps 393216 --motions "$MOTIONS" \
-        --json /tmp/ratio/bench.json; stamp "env benchmark done"
-     stamp "evaluate"; XLA_PYTHON_CLIENT_PREALLOCATE=false python -m telegate_jax.evaluate \
-        --run "${RUN:-.gpu_data/demo_run}" --motions "$MOTIONS" --seeds 2 --out /tmp/report
-     clip=$(ls "$MOTIONS"/*.npz | head -1)
-     stamp "render $clip"; XLA_PYTHON_CLIENT_PREALLOCATE=false MUJOCO_GL=egl python -m telegate_jax.render \
-        --run "${RUN:-.gpu_data/demo_run}" --clip "$clip" --out /tmp/report/render.gif --seconds 4 \
-        --width 480 --height 360; stamp "background done") > /tmp/ratio/background.log 2>&1 &
-    bg=$!
-    left=$(( ${CALL_S:-565} - ($(date +%s) - t0) ))
-    DEADLINE_S=$((left - 25)) NET_PRECISION=$NET_PRECISION XLA_PYTHON_CLIENT_MEM_FRACTION=.7 \
-        bash bench/gpu_session3.sh _train "$minutes" /tmp/ratio
-    rc=$?
-    wait $bg
-    cat /tmp/ratio/background.log | grep -v Warning | tail -25
-    tar -C /tmp -czf "$OUT/ratio.tgz" ratio report
-    pack_cache
-    ls -la "$OUT"
+        --precisions ${MICRO_PRECISIONS:-float32 BF16_BF16_F32_X3 TF32_TF32_F32_X3} ${MICRO_ARGS:-} \
+        --json "$OUT/net_precision.json" 2>&1 | grep -v Warning | tee "$OUT/net_precision.log"
     stamp "done"
     exit $rc
     ;;
-  leg1)  # one run in two calls: this one compiles (filling the cache) and trains until
-    # CALL_S, with the precision microbenchmark, env benchmark, evaluation and render in the
-    # background while the update compiles; `leg2` on the same (warm) machine resumes it
+  ratio)  # the timed background jobs finish (~4 min) before the update has compiled (>= 4.4
+    # min on an H100), so they never share the GPU with training; the logs' stamps show it
     t0=$(date +%s)
     unset MUJOCO_GL
     egl_setup
@@ -110,46 +89,17 @@ if 'error' not in x and x['precision'] != 'tensorfloat32' and x['grad_rel_err_vs
      stamp "env benchmark"; XLA_PYTHON_CLIENT_PREALLOCATE=false python -m telegate_jax.envs.bench \
         --profile default --num-envs 32768 --contacts whole --env-steps 393216 --motions "$MOTIONS" \
         --json /tmp/ratio/bench.json; stamp "env benchmark done"
-     stamp "evaluate"; XLA_PYTHON_CLIENT_PREALLOCATE=false python -m telegate_jax.evaluate \
-        --run "${RUN:-.gpu_data/demo_run}" --motions "$MOTIONS" --seeds 2 --out /tmp/report
-     clip=$(ls "$MOTIONS"/*.npz | head -1)
-     stamp "render $clip"; XLA_PYTHON_CLIENT_PREALLOCATE=false MUJOCO_GL=egl python -m telegate_jax.render \
-        --run "${RUN:-.gpu_data/demo_run}" --clip "$clip" --out /tmp/report/render.gif --seconds 4 \
-        --width 480 --height 360; stamp "background done") > /tmp/ratio/background.log 2>&1 &
+     [ -n "${WITH_CHECK:-}" ] && seven_check
+     stamp "background done") > /tmp/ratio/background.log 2>&1 &
     bg=$!
     left=$(( ${CALL_S:-500} - ($(date +%s) - t0) ))
     DEADLINE_S=$((left - 25)) XLA_PYTHON_CLIENT_MEM_FRACTION=.7 \
-        bash bench/gpu_session3.sh _train 20 /tmp/ratio
+        bash bench/gpu_session3.sh _train 60 /tmp/ratio
     rc=$?
     wait $bg
     grep -v Warning /tmp/ratio/background.log | tail -30
-    tar -C /tmp -czf "$OUT/leg1.tgz" ratio report
-    stamp "done"
-    exit $rc
-    ;;
-  leg2)  # resume leg1's run on the same machine for M more minutes (cache warm)
-    RESUME=1 XLA_PYTHON_CLIENT_MEM_FRACTION=.7 bash bench/gpu_session3.sh _train "${2:?minutes}" "$OUT"
-    ;;
-  ratio)
-    minutes=${2:?minutes}
-    unset MUJOCO_GL
-    mkdir -p /tmp/ratio
-    # the benchmark compiles and runs (~2 min) while the training compiles on the CPU
-    # (>= 4 min), so the two never share the GPU; the logs' time stamps show it
-    stamp "env benchmark (background) and training"
-    (XLA_PYTHON_CLIENT_PREALLOCATE=false python -m telegate_jax.envs.bench --profile default \
-        --num-envs 32768 --contacts whole --env-steps 393216 --motions "$MOTIONS" \
-        --json /tmp/ratio/bench.json > /tmp/ratio/bench.log 2>&1; stamp "env benchmark done" \
-        >> /tmp/ratio/bench.log) &
-    bench=$!
-    XLA_PYTHON_CLIENT_MEM_FRACTION=.7 bash bench/gpu_session3.sh _train "$minutes" /tmp/ratio
-    rc=$?
-    wait $bench
-    cat /tmp/ratio/bench.log
-    tar -C /tmp -czf "$OUT/ratio.tgz" ratio
-    # the cache, split under the 16 MiB a returned file may hold
+    tar -C /tmp -czf "$OUT/ratio.tgz" ratio $([ -d /tmp/report ] && echo report)
     pack_cache
-    ls -la "$OUT"
     stamp "done"
     exit $rc
     ;;
@@ -167,7 +117,7 @@ if 'error' not in x and x['precision'] != 'tensorfloat32' and x['grad_rel_err_vs
     dest=${3:?dest}
     mkdir -p "$dest"
     run=/tmp/g1_dance
-    [ -n "${RESUME:-}" ] || rm -rf "$run"
+    rm -rf "$run"
     (while sleep 15; do cp "$run/metrics.csv" "$dest/" 2>/dev/null; done) &
     copier=$!
     # SIGINT (Ctrl-C: checkpoint, summary) well before the call's 10-minute limit
@@ -175,7 +125,7 @@ if 'error' not in x and x['precision'] != 'tensorfloat32' and x['grad_rel_err_vs
     timeout -s INT "${DEADLINE_S:-560}" python -m telegate_jax.train --config experiments/walk_run.py \
         --motions "$MOTIONS" --run_dir "$run" --config.name=g1_dance \
         --config.max_wall_minutes="$minutes" --config.checkpoint_every=0 --config.tensorboard=False \
-        ${NET_PRECISION:+--config.net_precision=$NET_PRECISION} ${RESUME:+--resume} \
+        ${NET_PRECISION:+--config.net_precision=$NET_PRECISION} \
         2>&1 | tee "$dest/train.log"
     rc=$?
     stamp "training ended ($rc)"
@@ -185,7 +135,7 @@ if 'error' not in x and x['precision'] != 'tensorfloat32' and x['grad_rel_err_vs
     exit $rc
     ;;
   *)
-    echo "usage: $0 check | ratio MINUTES | train MINUTES" >&2
+    echo "usage: $0 check | ratio | train MINUTES" >&2
     exit 2
     ;;
 esac

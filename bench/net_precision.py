@@ -120,7 +120,7 @@ def main(argv=None):
     jax_cache.enable()
     print(f"device: {jax.devices()[0].device_kind}", flush=True)
     rows = measure(args.precisions, args.minibatch, args.rollout_envs, args.repeats)
-    print(f"\n{'precision':<18} {'sgd step':>9} {'fwd 32k':>8} {'learn/upd':>9} {'fwd/upd':>8} "
+    print(f"\n{'precision':<18} {'sgd step':>9} {'fwd step':>8} {'learn/upd':>9} {'fwd/upd':>8} "
           f"{'total/upd':>9} {'grad err':>9}")
     for r in rows:
         if "error" in r:
