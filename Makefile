@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 export JAX_PLATFORMS ?= cpu
 
-.PHONY: install system-deps test test-fast lint bench bench-teleop demo synth clean
+.PHONY: install system-deps test test-fast lint bench bench-teleop demo pipeline synth clean
 
 install: system-deps
 	$(PY) -m venv $(VENV)
@@ -50,6 +50,11 @@ demo:
 	$(BIN)/python -m telegate_jax.plots learning-curve runs/demo --out runs/demo/learning_curve.png
 	@echo "demo: checkpoint in runs/demo/checkpoints, logs runs/demo/metrics.csv and runs/demo/tb, curve runs/demo/learning_curve.png"
 
+# The whole TeleGate pipeline, CPU-sized, on the synthetic library: 4 experts, the gate,
+# evaluation, export, a numpy-only teleop replay (experiments/pipeline.py; resumable)
+pipeline:
+	$(BIN)/python experiments/pipeline.py --out runs/pipeline
+
 # The synthetic library on its own: generate, check, picture.
 synth:
 	$(BIN)/python -m telegate_jax.motion synth --out runs/synth --minutes 6 --seed 0 --force
@@ -57,4 +62,4 @@ synth:
 	$(BIN)/python -m telegate_jax.motion contact-sheet runs/synth --out runs/synth/contact_sheet.png
 
 clean:
-	rm -rf runs/demo runs/synth .pytest_cache
+	rm -rf runs/demo runs/synth runs/pipeline .pytest_cache
