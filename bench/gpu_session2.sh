@@ -19,21 +19,8 @@ case "${1:-}" in
         --compile-threads "${THREADS:-8}" --motions "$MOTIONS" --json "$OUT/bench.json" \
         2>&1 | tee "$OUT/bench.log"
     ;;
-  train)
-    minutes=${2:?minutes}
-    run=/tmp/g1_dance
-    rm -rf "$run"
-    # keep a copy of the metrics in $OUT while it runs, in case the call hits its limit
-    (while sleep 15; do cp "$run/metrics.csv" "$OUT/" 2>/dev/null; done) &
-    copier=$!
-    python -m telegate_jax.train --config experiments/walk_run.py --motions "$MOTIONS" \
-        --run_dir "$run" --config.name=g1_dance --config.max_wall_minutes="$minutes" \
-        --config.checkpoint_every=0 --config.tensorboard=False 2>&1 | tee "$OUT/train.log"
-    rc=$?
-    kill "$copier" 2>/dev/null
-    python -m telegate_jax.plots learning-curve "$run" --out "$OUT/learning_curve.png"
-    cp "$run/metrics.csv" "$run/summary.json" "$run/config.json" "$OUT/" 2>/dev/null
-    exit $rc
+  train)  # the same steps as bench/gpu_session3.sh _train (which adds a SIGINT deadline)
+    DEADLINE_S=${DEADLINE_S:-590} bash bench/gpu_session3.sh _train "${2:?minutes}" "$OUT"
     ;;
   *)
     echo "usage: $0 bench | train MINUTES" >&2
