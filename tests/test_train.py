@@ -111,3 +111,26 @@ def test_a_few_updates_raise_episode_length_and_tracking_reward(setup, compiled,
           f"tracking reward {before[1]:.3f} -> {after[1]:.3f}")
     assert after[0] > before[0]
     assert after[1] > before[1]
+
+
+def test_net_precision_reaches_the_update_s_network_dots_but_not_the_physics(monkeypatch):
+    """Lowered as for a GPU, the whole training update carries the networks' algorithm on
+    some dots (forwards, and their gradients) and not on the rest (MJX's physics)."""
+    from telegate_jax.ppo import train
+
+    lib = train_helpers.tiny_library()
+
+    def dots(precision):
+        cfg = train_helpers.tiny_config(net_precision=precision)
+        env, agent = TrackingEnv(cfg.env), expert.make_agent(cfg)
+        mesh = train.make_mesh(jax.devices()[:1])
+        params, dlib = env.default_params(lib), lib.to_device()
+        ts = runner.init_state(env, agent, cfg, params, dlib, mesh)
+        fn = train.compile_update(env, agent, cfg, train.make_optimizer(cfg), mesh, ts)
+        return [ln for ln in fn.lower(ts, params, dlib).as_text().splitlines() if "dot_general" in ln]
+
+    monkeypatch.setattr(train.jax, "default_backend", lambda: "gpu")
+    plain, bf16x3 = dots(""), dots("BF16_BF16_F32_X3")
+    tagged = [ln for ln in bf16x3 if "bf16" in ln]
+    assert len(plain) == len(bf16x3) and not any("bf16" in ln for ln in plain)
+    assert 0 < len(tagged) < len(bf16x3)
