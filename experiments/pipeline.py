@@ -5,7 +5,9 @@
 
 Each stage is one fresh process of the package's own CLI (printed before it runs, so any
 stage can be re-run by hand); a stage whose run folder already holds a finished run is
-skipped, so an interrupted pipeline continues where it stopped (`--force` starts over).
+skipped, so an interrupted pipeline continues where it stopped (`--force` starts over); an
+evaluation, export or teleop replay is skipped too when it last ran with the same command
+and its inputs have not changed since (a stamp file beside its output says so).
 
   1. experts   `telegate_jax.train` for walk_run, dance_fight, fall_getup and jump
                (`experiments/<group>.py` with --paper, else `experiments/smoke.py` for that
@@ -59,16 +61,37 @@ def continue_flags(run_dir: Path, dry_run: bool) -> list[str]:
     return []
 
 
-def run_stage(name: str, cmd: list[str], dry_run: bool) -> None:
+STAMP = ".pipeline_stamp"
+
+
+def up_to_date(stamp: Path, cmd: list[str], inputs: list[Path]) -> bool:
+    """The stage last succeeded with this very command, after every input last changed."""
+    if not stamp.is_file() or stamp.read_text() != shlex.join(cmd):
+        return False
+    newest = max((i.stat().st_mtime for i in inputs if i.exists()), default=0.0)
+    return all(i.exists() for i in inputs) and stamp.stat().st_mtime >= newest
+
+
+def run_stage(name: str, cmd: list[str], dry_run: bool, stamp: Path | None = None,
+              inputs: list[Path] = ()) -> None:
+    """Run one CLI stage; with `stamp`, skip it while up to date and stamp it on success."""
+    if stamp is not None and up_to_date(stamp, cmd, list(inputs)):
+        print(f"== {name}: up to date ({stamp.parent}), skipped", flush=True)
+        return
     print(f"\n== {name}: {shlex.join(cmd)}", flush=True)
     if dry_run:
         return
+    if stamp is not None:
+        stamp.unlink(missing_ok=True)  # a stage that fails half-way is not up to date
     t0 = time.monotonic()
     rc = subprocess.call(cmd)
     if rc != 0:
         raise SystemExit(f"pipeline: stage {name!r} failed (exit {rc}); fix it and run the "
                          f"pipeline again: finished stages are skipped")
     print(f"== {name}: done in {time.monotonic() - t0:.0f} s", flush=True)
+    if stamp is not None:
+        stamp.parent.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(shlex.join(cmd))
 
 
 def teleop_clip(motions: list[str] | None, synth_minutes: float) -> Path | None:
@@ -148,10 +171,12 @@ def main(argv=None) -> int:
     cmd += [*data, "--seeds", str(seeds), "--out", str(out / "report")]
     if not args.paper:
         cmd += ["--limit", "2"]  # two segments per category: a quick look
-    run_stage("evaluate", cmd, args.dry_run)
+    runs_done = [d / "summary.json" for d in (gate_dir, *experts)]
+    run_stage("evaluate", cmd, args.dry_run, out / "report" / STAMP, runs_done)
 
     run_stage("export", [*py, "telegate_jax.export", "--run", str(gate_dir), "--out",
-                         str(out / "export"), "--force"], args.dry_run)
+                         str(out / "export"), "--force"], args.dry_run,
+              out / "export" / STAMP, [gate_dir / "summary.json"])
 
     clip = teleop_clip(args.motions, 2.0 if not args.paper else 6.0)
     if clip is None:
@@ -160,7 +185,8 @@ def main(argv=None) -> int:
         run_stage("teleop", [*py, "telegate_jax.teleop", "--policy", str(out / "export"),
                              "--source", f"file:{clip}", "--duration", "5", "--quiet",
                              "--report", str(out / "teleop.json"),
-                             *(["--fps", str(args.fps)] if args.fps else [])], args.dry_run)
+                             *(["--fps", str(args.fps)] if args.fps else [])], args.dry_run,
+                  out / "teleop.stamp", [out / "export" / "policy.npz", Path(clip)])
     print(f"\npipeline: experts in {out / 'experts'}, gate {gate_dir}, report {out / 'report'}, "
           f"export {out / 'export'}, teleop report {out / 'teleop.json'}")
     return 0

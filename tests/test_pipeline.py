@@ -2,7 +2,11 @@
 
 import importlib.util
 import json
+import os
+import sys
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -46,3 +50,25 @@ def test_finished_stages_are_skipped_and_interrupted_ones_resume(tmp_path, capsy
     assert pl.main(["--out", str(out), "--dry-run"]) == 0
     printed = capsys.readouterr().out
     assert "expert walk_run: finished run" in printed and "== expert walk_run: /" not in printed
+
+
+def test_a_stage_is_skipped_only_while_its_command_and_inputs_are_unchanged(tmp_path, capsys):
+    pl = _pipeline()
+    src = tmp_path / "in.txt"
+    src.write_text("a")
+    stamp = tmp_path / "stage" / pl.STAMP
+    out = tmp_path / "out.txt"
+    cmd = [sys.executable, "-c", f"open({str(out)!r}, 'a').write('x')"]
+    pl.run_stage("s", cmd, False, stamp, [src])
+    pl.run_stage("s", cmd, False, stamp, [src])  # unchanged: skipped
+    assert out.read_text() == "x" and "s: up to date" in capsys.readouterr().out
+    os.utime(src, (stamp.stat().st_mtime + 5,) * 2)  # the input changed after the stage ran
+    pl.run_stage("s", cmd, False, stamp, [src])
+    assert out.read_text() == "xx"
+    pl.run_stage("s", cmd + ["--other"], False, stamp, [src])  # another command runs again
+    assert out.read_text() == "xxx"
+    assert not pl.up_to_date(stamp, cmd + ["--other"], [src, tmp_path / "missing"])
+    failing = [sys.executable, "-c", "raise SystemExit(3)"]
+    with pytest.raises(SystemExit, match="stage 's' failed"):
+        pl.run_stage("s", failing, False, stamp, [src])
+    assert not stamp.exists()  # a failed stage leaves no stamp behind
