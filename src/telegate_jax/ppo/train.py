@@ -38,6 +38,9 @@ from telegate_jax.envs import curriculum
 from telegate_jax.envs.rewards import TRACKING_TERMS as _TRACKING
 from telegate_jax.ppo import losses
 
+# optax >= 0.2.9 deprecates global_norm for tree.norm; older releases lack tree.norm
+_tree_norm = getattr(getattr(optax, "tree", None), "norm", None) or optax.global_norm
+
 AXIS = "data"
 
 
@@ -150,7 +153,7 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
         grads = jax.lax.pmean(grads, axis_name)
         updates, opt_state = optimizer.update(grads, opt_state, train_p)
         params = {**frozen, **optax.apply_updates(train_p, updates)}
-        metrics["opt/grad_norm"] = optax.global_norm(grads)
+        metrics["opt/grad_norm"] = _tree_norm(grads)
         return (params, opt_state), metrics
 
     def update(ts: TrainState, env_params, library):
