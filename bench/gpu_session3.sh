@@ -40,7 +40,7 @@ egl_setup() {
 # the training update's cache entries (the minutes-long compile), split under the 16 MiB
 # a returned file may hold, for a later machine to carry back in .gpu_cache/
 pack_cache() {
-  (cd "$TELEGATE_JAX_CACHE" && ls -la jit_update-* && tar -cf - jit_update-*) |
+  (cd "$TELEGATE_JAX_CACHE" && ls -la jit_update-* >&2 && tar -cf - jit_update-*) |
       split -b 15M -d - "$OUT/jaxcache.tar."
 }
 
@@ -77,18 +77,21 @@ case "${1:-}" in
     stamp "done"
     exit $rc
     ;;
-  ratio)  # the timed background jobs finish (~4 min) before the update has compiled (>= 4.4
-    # min on an H100), so they never share the GPU with training; the logs' stamps show it
+  ratio)  # the env benchmark first: it finishes (~2 min) while the update still compiles
+    # (~4.2 min on an H100), so its rate is the GPU's alone. Session 4 ran the microbenchmark
+    # first: its compile, slowed by the update's, pushed the env benchmark into the training
+    # updates and both rates dropped (the logs' stamps show such overlaps)
     t0=$(date +%s)
     unset MUJOCO_GL
     egl_setup
     mkdir -p /tmp/ratio
-    (stamp "net precision"; XLA_PYTHON_CLIENT_PREALLOCATE=false python bench/net_precision.py \
-        --repeats 5 --precisions ${MICRO_PRECISIONS:-float32 BF16_BF16_F32_X3} \
-        --json /tmp/ratio/net_precision.json
-     stamp "env benchmark"; XLA_PYTHON_CLIENT_PREALLOCATE=false python -m telegate_jax.envs.bench \
+    (stamp "env benchmark"; XLA_PYTHON_CLIENT_PREALLOCATE=false python -m telegate_jax.envs.bench \
         --profile default --num-envs 32768 --contacts whole --env-steps 393216 --motions "$MOTIONS" \
         --json /tmp/ratio/bench.json; stamp "env benchmark done"
+     stamp "net precision (may overlap the first updates: timings indicative only)"
+     XLA_PYTHON_CLIENT_PREALLOCATE=false python bench/net_precision.py \
+        --repeats 5 --precisions ${MICRO_PRECISIONS:-float32 BF16_BF16_F32_X3} \
+        --json /tmp/ratio/net_precision.json
      [ -n "${WITH_CHECK:-}" ] && seven_check
      stamp "background done") > /tmp/ratio/background.log 2>&1 &
     bg=$!

@@ -33,6 +33,17 @@ def _observation(key, batch):
                        group=jnp.zeros((batch,), jnp.int32))
 
 
+def on_policy_batch(agent, params, norm, obs, key):
+    """A minibatch of the policy's own actions, latents and log-probs (PPO ratio 1, as in an
+    update's first epoch), so the loss and its gradient have a real update's scale."""
+    keys = jax.random.split(key, 3)
+    n = obs.proprio.shape[0]
+    action, extras, logp = agent.sample(params, norm, obs, keys[0])
+    return {"obs": obs, "extras": extras, "action": action, "logp": logp,
+            "advantages": jax.random.normal(keys[1], (n,)),
+            "returns": jax.random.normal(keys[2], (n,)) + 1.0}
+
+
 def _time(fn, args, repeats):
     t0 = time.perf_counter()
     out = jax.block_until_ready(fn(*args))
@@ -56,12 +67,7 @@ def measure(precisions, minibatch=20480, rollout_envs=32768, repeats=10, steps_p
     one = jax.tree_util.tree_map(lambda x: x[:1], obs)
     params = agent.init(jax.random.PRNGKey(1), one)
     norm = agent.update_normalizer(agent.init_normalizer(one), obs)
-    keys = jax.random.split(jax.random.PRNGKey(2), 4)
-    batch = {"obs": obs, "extras": {"eps": jax.random.normal(keys[0], (minibatch, 32))},
-             "action": jax.random.normal(keys[1], (minibatch, 29)) * 0.3,
-             "logp": -jnp.abs(jax.random.normal(keys[2], (minibatch,))) - 20.0,
-             "advantages": jax.random.normal(keys[3], (minibatch,)),
-             "returns": jax.random.normal(keys[3], (minibatch,)) + 1.0}
+    batch = on_policy_batch(agent, params, norm, obs, jax.random.PRNGKey(2))
     roll_obs = _observation(jax.random.PRNGKey(3), rollout_envs)
     roll_keys = jax.random.split(jax.random.PRNGKey(4), rollout_envs)
     optimizer = train.make_optimizer(cfg)
@@ -101,7 +107,8 @@ def measure(precisions, minibatch=20480, rollout_envs=32768, repeats=10, steps_p
                      "per_update_s": steps_per_update * sgd_s + unroll * fwd_s,
                      "learning_s": steps_per_update * sgd_s, "forwards_s": unroll * fwd_s,
                      "compile_s": sgd_compile + fwd_compile,
-                     "grad_rel_err_vs_first": rel, "loss_abs_diff_vs_first": float(abs(loss - ref_loss))})
+                     "grad_rel_err_vs_first": rel, "loss_vs_first": float(loss - ref_loss),
+                     "loss": float(loss)})
         print(json.dumps(rows[-1]), flush=True)
     return rows
 

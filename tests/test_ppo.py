@@ -145,3 +145,27 @@ def test_net_precision_reaches_the_network_matmuls_only_on_gpu():
     assert not any("bf16" in ln for ln in lowered(None))  # this CPU machine: a no-op
     cfg.net_precision = ""
     assert not any("bf16" in ln for ln in lowered("gpu"))
+
+
+def test_precision_benchmark_batch_is_on_policy():
+    """bench/net_precision.py times the loss on the policy's own samples: PPO ratio 1."""
+    import importlib.util
+    from pathlib import Path
+
+    from telegate_jax.envs.observations import Observation
+    from telegate_jax.stages.expert import ExpertAgent
+
+    spec = importlib.util.spec_from_file_location(
+        "net_precision", Path(__file__).resolve().parents[1] / "bench" / "net_precision.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    agent = ExpertAgent()
+    rng = np.random.default_rng(2)
+    f = lambda *s: jnp.asarray(rng.normal(size=s), jnp.float32)  # noqa: E731
+    obs = Observation(proprio=f(6, 96), ref=f(6, 70), history=f(6, 5, 70), future=f(6, 3, 70),
+                      critic=f(6, 531))
+    params = agent.init(jax.random.PRNGKey(0), obs)
+    norm = agent.update_normalizer(agent.init_normalizer(obs), obs)
+    batch = bench.on_policy_batch(agent, params, norm, obs, jax.random.PRNGKey(3))
+    logp, *_ = agent.evaluate(params, norm, obs, batch["extras"], batch["action"])
+    np.testing.assert_allclose(np.exp(logp - batch["logp"]), 1.0, atol=1e-4)
