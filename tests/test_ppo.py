@@ -85,17 +85,22 @@ def test_vae_kl_and_recon_for_known_inputs():
     assert float(vae_lib.reconstruction_loss(pred, target)[0]) == pytest.approx(40.0 / 210)
 
 
-def test_each_loss_term_sends_gradient_to_the_encoder():
+def _tiny_expert(n, seed):
+    """An expert agent, its params and normaliser, and n random observations."""
     from telegate_jax.envs.observations import Observation
     from telegate_jax.stages.expert import ExpertAgent
 
     agent = ExpertAgent()
-    rng = np.random.default_rng(1)
+    rng = np.random.default_rng(seed)
     f = lambda *s: jnp.asarray(rng.normal(size=s), jnp.float32)  # noqa: E731
-    obs = Observation(proprio=f(4, 96), ref=f(4, 70), history=f(4, 5, 70), future=f(4, 3, 70),
-                      critic=f(4, 531))
+    obs = Observation(proprio=f(n, 96), ref=f(n, 70), history=f(n, 5, 70), future=f(n, 3, 70),
+                      critic=f(n, 531))
     params = agent.init(jax.random.PRNGKey(0), obs)
-    norm = agent.update_normalizer(agent.init_normalizer(obs), obs)
+    return agent, params, agent.update_normalizer(agent.init_normalizer(obs), obs), obs
+
+
+def test_each_loss_term_sends_gradient_to_the_encoder():
+    agent, params, norm, obs = _tiny_expert(4, 1)
     action, extras, _ = agent.sample(params, norm, obs, jax.random.PRNGKey(1))
 
     def encoder_grad_norm(which):
@@ -152,20 +157,11 @@ def test_precision_benchmark_batch_is_on_policy():
     import importlib.util
     from pathlib import Path
 
-    from telegate_jax.envs.observations import Observation
-    from telegate_jax.stages.expert import ExpertAgent
-
     spec = importlib.util.spec_from_file_location(
         "net_precision", Path(__file__).resolve().parents[1] / "bench" / "net_precision.py")
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
-    agent = ExpertAgent()
-    rng = np.random.default_rng(2)
-    f = lambda *s: jnp.asarray(rng.normal(size=s), jnp.float32)  # noqa: E731
-    obs = Observation(proprio=f(6, 96), ref=f(6, 70), history=f(6, 5, 70), future=f(6, 3, 70),
-                      critic=f(6, 531))
-    params = agent.init(jax.random.PRNGKey(0), obs)
-    norm = agent.update_normalizer(agent.init_normalizer(obs), obs)
+    agent, params, norm, obs = _tiny_expert(6, 2)
     batch = bench.on_policy_batch(agent, params, norm, obs, jax.random.PRNGKey(3))
     logp, *_ = agent.evaluate(params, norm, obs, batch["extras"], batch["action"])
     np.testing.assert_allclose(np.exp(logp - batch["logp"]), 1.0, atol=1e-4)
