@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 export JAX_PLATFORMS ?= cpu
 
-.PHONY: install system-deps test test-fast lint bench bench-teleop demo pipeline synth gpu-prep clean
+.PHONY: install system-deps test test-serial test-fast lint bench bench-teleop demo pipeline synth gpu-prep clean
 
 install: system-deps
 	$(PY) -m venv $(VENV)
@@ -26,7 +26,20 @@ system-deps:
 PIPELINE_TESTS := tests/test_gate.py tests/test_evaluate.py tests/test_render.py tests/test_export.py \
 	tests/test_teleop.py
 
+# The two run side by side: most of their time is single-threaded XLA compiles, so on two
+# cores the wall time is about the longer one's (peak memory of both: ~13 GB). The pipeline
+# tests' output follows the core tests'. `make test-serial` runs them one after the other.
 test:
+	@log=$$(mktemp); \
+	$(BIN)/python -m pytest -q $(PIPELINE_TESTS) >$$log 2>&1 & pipeline=$$!; \
+	trap 'kill $$pipeline 2>/dev/null; rm -f $$log; exit 130' INT TERM; \
+	$(BIN)/python -m pytest -q $(foreach t,$(PIPELINE_TESTS),--ignore=$(t)); core=$$?; \
+	echo "waiting for the pipeline tests (running since the start)..."; \
+	wait $$pipeline; rc=$$?; cat $$log; rm -f $$log; \
+	echo "core tests: exit $$core; pipeline tests: exit $$rc"; \
+	if [ $$core -ne 0 ]; then exit $$core; fi; exit $$rc
+
+test-serial:
 	$(BIN)/python -m pytest -q $(foreach t,$(PIPELINE_TESTS),--ignore=$(t))
 	$(BIN)/python -m pytest -q $(PIPELINE_TESTS)
 
