@@ -28,12 +28,12 @@ import contextlib
 
 import jax
 import jax.numpy as jnp
-from mujoco import mjx
 from mujoco.mjx._src import solver
 
 from telegate_jax import robot
 from telegate_jax.envs import randomization
 from telegate_jax.envs.bench import _broadcast, _stand_data, scene_model
+from telegate_jax.envs.mjx_import import mjx
 from telegate_jax.envs.tracking import PROFILES, TrackingEnv, default_config
 
 VARIANTS = ("physics", "physics+rand", "env")

@@ -1,4 +1,5 @@
-"""The G1 scene in MJX: 4 envs hold the standing pose under a JAX PD law for 1 s."""
+"""The G1 scene in MJX: 4 envs hold the standing pose under a JAX PD law for 1 s; importing
+our MJX modules writes nothing to stdout."""
 
 import jax
 import jax.numpy as jnp
@@ -51,3 +52,17 @@ def test_mjx_standing_pose_holds_for_one_second():
     assert (up > 0.98).all()
     ncon = int(np.asarray(final._impl.ncon).reshape(-1)[0]) if hasattr(final, "_impl") else -1
     print(f"MJX standing: ncon={ncon}, pelvis height {height.min():.3f}..{height.max():.3f} m")
+
+
+def test_importing_the_env_writes_nothing_to_stdout():
+    """mujoco-mjx prints a notice about its optional Warp back end on import; our
+    commands' stdout (tables a user may redirect to a file) must not start with it."""
+    import os
+    import subprocess
+    import sys
+
+    code = "import telegate_jax.envs.tracking, telegate_jax.envs.bench"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout == ""

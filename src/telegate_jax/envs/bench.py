@@ -41,10 +41,10 @@ from concurrent.futures import ThreadPoolExecutor
 import jax
 import jax.numpy as jnp
 import mujoco
-from mujoco import mjx
 
 from telegate_jax import jax_cache, robot
 from telegate_jax.envs import randomization
+from telegate_jax.envs.mjx_import import mjx
 from telegate_jax.envs.tracking import PROFILES, TrackingEnv, default_config
 
 SOLE_PAIRS = ("floor_left_foot_in", "floor_left_foot_out", "floor_right_foot_in",

@@ -31,10 +31,10 @@ import ml_collections
 import mujoco
 import numpy as np
 from flax import struct
-from mujoco import mjx
 
 from telegate_jax import robot
 from telegate_jax.envs import curriculum, observations, quat, randomization, rewards, terminations
+from telegate_jax.envs.mjx_import import mjx
 from telegate_jax.envs.observations import NoiseScales, Observation
 from telegate_jax.envs.randomization import DomainParams, RandomizationRanges
 from telegate_jax.envs.rewards import BodyState, RewardWeights
