@@ -25,6 +25,7 @@
 #   bench/gpu_session3.sh part M    M minutes more of one walk_run run on the dance clips in
 #                                   runs/g1_dance, which a warm machine keeps between calls:
 #                                   the first call starts it, later ones resume it (exactly)
+#                                   (RUN_NAME=NAME: runs/NAME instead)
 # CONFIG and TRAIN_ARGS replace the walk_run config and add options (a CPU dry run: the smoke
 # config); NET_PRECISION sets the networks' matmul precision (--config.net_precision) for ratio/train;
 # the cache only fits a run of the same code, config, card and software.
@@ -149,7 +150,7 @@ case "${1:-}" in
     ;;
   part)
     unset MUJOCO_GL
-    RUN_DIR=$PWD/runs/g1_dance KEEP_RUN=1 XLA_PYTHON_CLIENT_MEM_FRACTION=.7 \
+    RUN_DIR=$PWD/runs/${RUN_NAME:-g1_dance} KEEP_RUN=1 XLA_PYTHON_CLIENT_MEM_FRACTION=.7 \
         bash bench/gpu_session3.sh _train "${2:?minutes}" "$OUT"
     ;;
   _train)  # MINUTES DEST: walk_run on the dance clips; logs, curve and summary into DEST
