@@ -161,3 +161,44 @@ def test_precision_benchmark_batch_is_on_policy():
     batch = bench.on_policy_batch(agent, params, norm, obs, jax.random.PRNGKey(3))
     logp, *_ = agent.evaluate(params, norm, obs, batch["extras"], batch["action"])
     np.testing.assert_allclose(np.exp(logp - batch["logp"]), 1.0, atol=1e-4)
+
+
+def test_eta_counts_remaining_updates_or_the_wall_limit_whichever_ends_first():
+    from telegate_jax.ppo.runner import eta_s
+
+    # 2289 updates configured, 8 done at 53.3 s each: without a wall limit, all the rest
+    assert eta_s(8, 2289, 53.3) == pytest.approx(53.3 * 2281)
+    # a 60-minute box with 3000 s left: the run stops after the update in flight at the limit
+    assert eta_s(8, 2289, 53.3, wall_left_s=3000.0) == pytest.approx(53.3 * 57)
+    # few updates left end before the limit; a limit already passed leaves nothing
+    assert eta_s(2287, 2289, 53.3, wall_left_s=3000.0) == pytest.approx(106.6)
+    assert eta_s(8, 2289, 53.3, wall_left_s=-5.0) == 0.0
+
+
+def test_logger_keeps_nan_in_the_csv_and_leaves_it_out_of_tensorboard(tmp_path):
+    import csv
+
+    from telegate_jax.ppo.runner import Logger
+
+    class Scalars:  # stands in for tensorboardX's writer
+        def __init__(self):
+            self.calls = []
+
+        def add_scalar(self, key, value, step):
+            self.calls.append((key, value, step))
+
+        def flush(self):
+            pass
+
+        def close(self):
+            pass
+
+    logger = Logger(tmp_path, use_tensorboard=False)
+    logger.tb = Scalars()
+    logger.write({"update": 1, "env_steps": 160, "rollout/episode_length": float("nan"), "loss/total": 2.5})
+    logger.write({"update": 2, "env_steps": 320, "rollout/episode_length": 28.0, "loss/total": 1.5})
+    logger.close()
+    rows = list(csv.DictReader(open(tmp_path / "metrics.csv")))
+    assert rows[0]["rollout/episode_length"] == "nan" and rows[1]["rollout/episode_length"] == "28.0"
+    assert logger.tb.calls == [("loss/total", 2.5, 160), ("rollout/episode_length", 28.0, 320),
+                               ("loss/total", 1.5, 320)]

@@ -27,13 +27,14 @@ def read_metrics(run_dir) -> dict:
     return {k: [float(r[k]) if r[k] not in ("", None) else float("nan") for r in rows] for k in rows[0]}
 
 
-def learning_curve(run_dirs, out) -> Path:
-    import matplotlib
+# shares live in [0, 1]: a fixed axis keeps float noise on a constant share (1 - 6e-8) from
+# being autoscaled into a plot of the noise
+SHARE_PANELS = {"rollout/failure_rate"}
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7))
+def learning_curve_figure(run_dirs):
+    """The learning curve's figure (2 x 2 panels, one line per run), not yet saved."""
+    fig, axes = _pyplot().subplots(2, 2, figsize=(11, 7))
     for run in run_dirs:
         m = read_metrics(run)
         steps = [s / 1e6 for s in m["env_steps"]]
@@ -43,14 +44,16 @@ def learning_curve(run_dirs, out) -> Path:
             ax.set_title(label, fontsize=10)
             ax.set_xlabel("env steps (M)")
             ax.grid(alpha=0.3)
+            ax.ticklabel_format(axis="y", useOffset=False)
+            if key in SHARE_PANELS:
+                ax.set_ylim(-0.02, 1.02)
     axes.flat[0].legend(fontsize=8)
     fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return fig
 
+
+def learning_curve(run_dirs, out) -> Path:
+    return _save(learning_curve_figure(run_dirs), out)
 
 
 # ---------------------------------------------------------------- evaluation figures

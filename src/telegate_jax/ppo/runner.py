@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import signal
 import sys
 import time
@@ -91,7 +92,9 @@ class Logger:
             csv.writer(f).writerow([row.get(k, "") for k in self.fields])
         if self.tb is not None:
             for k, v in row.items():
-                if k not in ("update", "env_steps"):
+                # NaN means "none this update" (e.g. no episode ended): the CSV keeps it,
+                # TensorBoard leaves a gap rather than warn about a NaN
+                if k not in ("update", "env_steps") and math.isfinite(v):
                     self.tb.add_scalar(k, v, row["env_steps"])
             self.tb.flush()
 
@@ -100,9 +103,16 @@ class Logger:
             self.tb.close()
 
 
-def _progress(update, total, env_steps, rate, start_update, elapsed, metrics):
-    done = update - start_update
-    eta = elapsed / max(done, 1) * (total - update)
+def eta_s(update, total, update_s, wall_left_s=None):
+    """Seconds left: the remaining updates at `update_s` each, or, in a time-boxed run, the
+    wall time left rounded up to whole updates (the run stops after the update in flight)."""
+    eta = update_s * (total - update)
+    if wall_left_s is not None:
+        eta = min(eta, math.ceil(max(wall_left_s, 0.0) / update_s) * update_s)
+    return eta
+
+
+def _progress(update, total, env_steps, rate, eta, metrics):
     bar = "#" * int(20 * update / max(total, 1))
     return (f"\r[{bar:<20}] update {update}/{total}  {env_steps:>12,} steps  "
             f"{rate:9.0f} steps/s  eta {eta / 60:6.1f} min  reward {metrics['rollout/reward']:+.3f}  "
@@ -148,6 +158,7 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, mesh=None, quiet=Fal
     t_start = time.monotonic()
     last_saved = start_update
     compile_s = None
+    steady_s = 0.0
     metrics = {}
     try:
         wall_limit = 60.0 * cfg.get("max_wall_minutes", 0.0)
@@ -171,9 +182,14 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, mesh=None, quiet=Fal
                        **{k: float(v) for k, v in m.items()}}
             logger.write(metrics)
             if not quiet:
+                if u - start_update > 1:  # the first update's time is mostly its compile
+                    steady_s += dt
+                per_update = steady_s / (u - start_update - 1) if u - start_update > 1 else dt
+                wall_left = wall_limit - (time.monotonic() - t_start) if wall_limit else None
                 sys.stderr.write(_progress(u, cfg.num_updates, u * steps_per_update,
-                                           steps_per_update / dt, start_update,
-                                           time.monotonic() - t_start, metrics))
+                                           steps_per_update / dt,
+                                           eta_s(u, cfg.num_updates, per_update, wall_left),
+                                           metrics))
                 sys.stderr.flush()
             if cfg.checkpoint_every and u % cfg.checkpoint_every == 0:
                 checkpointer.save(u, ts)
