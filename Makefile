@@ -50,7 +50,7 @@ lint:
 	$(BIN)/ruff check src tests bench experiments
 
 bench:
-	$(BIN)/python -m telegate_jax.envs.bench --num-envs 8 32 --steps 20 --motions ../shared/motions/g1_moves/csv/M_ShortMove14.csv --fps 60
+	$(BIN)/python -m telegate_jax.envs.bench --num-envs 8 32 --steps 20
 
 # numpy-only deploy latency of a gated 4-expert policy (bench/deploy.md)
 bench-teleop:
@@ -74,14 +74,14 @@ synth:
 	$(BIN)/python -m telegate_jax.motion info runs/synth
 	$(BIN)/python -m telegate_jax.motion contact-sheet runs/synth --out runs/synth/contact_sheet.png
 
-# What a GPU `run` carries (README, GPU machine): the wheels the bare machine lacks in .whl/
-# and the g1_moves dance clips, packed compactly, in .gpu_data/dance. Both are ignored by git,
-# so a fresh checkout makes them again.
-SHARED ?= ../shared
+# What a GPU machine without registry access needs (README, GPU machine): the wheels in .whl/
+# and, where $TELEGATE_G1_MOVES points at the G1 Moves clips, the dance clips packed
+# compactly in .gpu_data/dance. Both are ignored by git, so a fresh checkout makes them again.
 gpu-prep:
-	$(SHARED)/gpu/make_wheels.sh mink==1.3.0 qpsolvers==4.13.0 daqp==0.11.0 typing_extensions
-	$(BIN)/python bench/pack_motions.py $(SHARED)/motions/g1_moves/csv --fps 60 --category dance \
-		--out .gpu_data/dance
+	bash bench/gpu_wheels.sh
+	@if [ -n "$$TELEGATE_G1_MOVES" ]; then \
+	  $(BIN)/python bench/pack_motions.py "$$TELEGATE_G1_MOVES/csv" --fps 60 --category dance --out .gpu_data/dance; \
+	else echo "TELEGATE_G1_MOVES not set: no .gpu_data/dance (the synthetic library needs none)"; fi
 
 clean:
 	rm -rf runs/demo runs/synth runs/pipeline .pytest_cache

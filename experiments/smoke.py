@@ -12,4 +12,6 @@ def get_config():
     c.num_updates = 30
     c.checkpoint_every = 10
     c.synth_minutes = 2.0
+    c.eval_every = 15                    # SR on the synthetic walks at updates 15 and 30
+    c.eval_seeds = 1
     return c

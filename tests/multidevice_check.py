@@ -36,6 +36,10 @@ def main():
     assert jax.device_count() == 2, jax.devices()
     # one minibatch: the gradient is then the mean over the same samples on 1 or 2 devices
     cfg = train_helpers.tiny_config(num_minibatches=1, update_epochs=2)
+    # the default physics profile: the fast one's 5 ms steps amplify the float rounding of
+    # differently vectorised batches to ~2e-4 rad in four steps, which says nothing about
+    # the data-parallel plumbing checked here
+    cfg.env.profile = "default"
     env, agent, lib = TrackingEnv(cfg.env), expert.make_agent(cfg), train_helpers.tiny_library()
     one, m1 = one_update(train.make_mesh(jax.devices()[:1]), cfg, env, agent, lib)
     two, m2 = one_update(train.make_mesh(jax.devices()), cfg, env, agent, lib)
@@ -61,7 +65,10 @@ def main():
     share = float((diffs > 1e-6).mean())
     print(f"share of parameters differing by more than 1e-6: {share:.2e}")
     assert share < 1e-3, share
-    assert worst <= cfg.learning_rate * cfg.update_epochs * 1.01, worst
+    # Adam moves a parameter by at most the learning rate per step; the adaptive-KL schedule
+    # may raise the rate 1.5x per step
+    steps = cfg.update_epochs * cfg.num_minibatches
+    assert worst <= cfg.learning_rate * 1.5 ** steps * steps * 1.01, worst
     np.testing.assert_allclose(float(m1["opt/grad_norm"]), float(m2["opt/grad_norm"]), rtol=1e-5)
     np.testing.assert_allclose(float(m1["loss/total"]), float(m2["loss/total"]), rtol=1e-5)
 

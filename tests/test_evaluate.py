@@ -17,6 +17,7 @@ from flax import struct
 from telegate_jax import evaluate, robot
 from telegate_jax.envs import rewards, terminations
 from telegate_jax.envs.tracking import TrackingEnv
+from telegate_jax.evaluate import cli as eval_cli
 from telegate_jax.motion import kinematics, library
 from telegate_jax.stages import runs
 
@@ -231,7 +232,7 @@ def motions(tmp_path_factory):
 @pytest.fixture(scope="module")
 def smoke_report(tiny_expert_runs, motions, tmp_path_factory, session_compiled):
     out = tmp_path_factory.mktemp("report") / "experts"
-    rc = evaluate.main(["--run", str(tiny_expert_runs["walk_run"]),
+    rc = eval_cli.main(["--run", str(tiny_expert_runs["walk_run"]),
                         "--run", str(tiny_expert_runs["dance_fight"]),
                         "--motions", str(motions[0]), "--seeds", str(SEEDS), "--out", str(out)],
                        compiled=session_compiled)
@@ -385,7 +386,7 @@ def tiny_gate_run(tiny_expert_runs, tmp_path_factory, session_compiled):
 
 def test_cli_on_a_gated_run_reports_switching(tiny_gate_run, motions, tmp_path, session_compiled):
     out = tmp_path / "gated"
-    rc = evaluate.main(["--run", str(tiny_gate_run), "--motions", str(motions[0]), "--seeds", str(SEEDS),
+    rc = eval_cli.main(["--run", str(tiny_gate_run), "--motions", str(motions[0]), "--seeds", str(SEEDS),
                         "--out", str(out)], compiled=session_compiled)
     assert rc == 0
     doc = json.loads((out / "metrics.json").read_text())
@@ -404,7 +405,7 @@ def test_cli_on_a_gated_run_reports_switching(tiny_gate_run, motions, tmp_path, 
 # ---------------------------------------------------------------- errors
 
 def _main_error(capsys, argv):
-    rc = evaluate.main(argv)
+    rc = eval_cli.main(argv)
     err = capsys.readouterr().err.strip().splitlines()
     return rc, err[-1] if err else ""
 
@@ -427,7 +428,7 @@ def test_cli_errors_are_one_line_and_exit_2(tmp_path, capsys, tiny_expert_runs, 
         rc, line = _main_error(capsys, ["--run", run, "--motions", str(motions[0])] + flags)
         assert rc == 2 and word in line, line
     with pytest.raises(SystemExit) as exc:
-        evaluate.main(["--run", run, "--seeds", "many"])
+        eval_cli.main(["--run", run, "--seeds", "many"])
     assert exc.value.code == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
 

@@ -15,6 +15,7 @@ import train_helpers
 from telegate_jax import deploy, export, robot
 from telegate_jax.envs import observations
 from telegate_jax.envs.observations import Observation
+from telegate_jax.envs.tracking import PROFILES
 from telegate_jax.motion import kinematics, library
 from telegate_jax.nets.gate import Gate
 from telegate_jax.ppo.normalizer import RunningStats
@@ -81,7 +82,11 @@ def test_export_json_holds_what_the_runtime_needs(expert_export, tiny_expert_run
     assert meta["observation"]["future_offsets"] == [5, 10, 20]
     assert meta["observation"]["ref_layout"]["joint_pos"] == [9, 38]
     assert meta["observation"]["proprio_layout"]["prev_target"] == [67, 96]
-    assert meta["control"]["dt"] == 0.02 and meta["control"]["substeps"] == 10
+    run_cfg = load_run(tiny_expert_runs["walk_run"]).cfg
+    physics_dt, substeps = PROFILES[run_cfg.env.profile]       # the run's physics profile
+    assert meta["control"]["dt"] == 0.02
+    assert (meta["control"]["physics_dt"], meta["control"]["substeps"]) == (physics_dt, substeps)
+    assert meta["termination"]["body_threshold"] == run_cfg.env.body_threshold
     assert meta["source"]["run"] == "walk_run" and "/" not in json.dumps(meta["source"]["run"])
     run = load_run(tiny_expert_runs["walk_run"])
     np.testing.assert_allclose(meta["experts"][0]["norm"]["ref"]["std"],

@@ -58,7 +58,7 @@ def test_stacked_experts_give_each_experts_own_action(gate_setup, obs, tiny_expe
         own = run.agent.deterministic(run.params, run.normalizer, obs)
         np.testing.assert_allclose(actions[:, k], own, atol=1e-6)
         # the one-hot contraction returns exactly (bitwise) the chosen expert's action
-        chosen = agent._select(jnp.full(obs.group.shape, k), actions)
+        chosen = agent.select(jnp.full(obs.group.shape, k), actions)
         np.testing.assert_array_equal(chosen, actions[:, k])
 
 
@@ -84,7 +84,7 @@ def test_oracle_picks_the_labelled_expert(gate_setup, obs):
 def test_top2_weights_sum_to_one_over_two_experts():
     agent = gate.GateAgent(4, None, mode="top2")
     logits = jax.random.normal(jax.random.PRNGKey(0), (64, 4))
-    w = np.asarray(agent._top2_weights(logits))
+    w = np.asarray(gate.Top2.weights(logits, agent.num_experts))
     np.testing.assert_allclose(w.sum(-1), 1.0, atol=1e-6)
     assert ((w > 0).sum(-1) == 2).all()
     top2 = np.argsort(np.asarray(logits), -1)[:, -2:]
@@ -112,7 +112,7 @@ def test_gate_training_leaves_experts_bitwise_unchanged(gate_setup, tmp_path, se
     summary, ts = runner.run(cfg, env, agent, lib, tmp_path / "gate", quiet=True,
                              compiled=session_compiled)
     assert summary["updates"] == 2
-    frozen = agent._load_frozen()
+    frozen = agent.load_frozen()
     for a, b in zip(jax.tree_util.tree_leaves(frozen), jax.tree_util.tree_leaves(ts.params["experts"]),
                     strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

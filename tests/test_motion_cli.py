@@ -69,3 +69,59 @@ def test_packed_clips_read_back_as_the_source(g1_moves, tmp_path):
     assert packed.fps == source.fps and packed.body_pos_w.shape == source.body_pos_w.shape
     np.testing.assert_allclose(packed.body_pos_w, source.body_pos_w, atol=1e-5)
     np.testing.assert_allclose(packed.joint_pos, source.joint_pos, atol=1e-6)
+
+
+def _row():
+    return [0.0, 0.0, 0.78, 0.0, 0.0, 0.0, 1.0] + [0.0] * 29
+
+
+def test_bad_inputs_name_the_file_and_what_is_wrong(tmp_path, capsys):
+    """Each bad input gives exit 2 and one line naming the file: no traceback, no numpy
+    hint, no warning before the error."""
+    empty_npz = tmp_path / "empty.npz"
+    empty_npz.write_bytes(b"")
+    text_npz = tmp_path / "text.npz"
+    text_npz.write_text("not a zip archive")
+    empty_csv = tmp_path / "empty.csv"
+    empty_csv.write_text("")
+    ragged = tmp_path / "ragged.csv"
+    ragged.write_text(",".join(map(str, _row())) + "\n1,2\n")
+    cases = [(["info", str(empty_npz)], f"{empty_npz}: npz: empty file"),
+             (["info", str(text_npz)], f"{text_npz}: npz: not an npz archive"),
+             (["info", str(empty_csv)], f"{empty_csv}: rows: empty"),
+             (["info", str(ragged)], f"{ragged}: rows: not a numeric CSV"),
+             (["convert", str(tmp_path), str(tmp_path / "x.npz")], f"{tmp_path}: file: a folder")]
+    for argv, want in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(f"error: {want}"), (argv, err)
+        assert "usecols" not in err[0] and "pickled" not in err[0]
+
+
+def test_check_fk_refuses_a_reference_of_another_robot(tmp_path, capsys):
+    clip = tmp_path / "walk.csv"
+    np.savetxt(clip, np.array([_row()] * 30), delimiter=",")
+    ref = tmp_path / "ref23.npz"
+    np.savez(ref, fps=np.array([50.0]), joint_pos=np.zeros((30, 23)), body_pos_w=np.zeros((30, 30, 3)),
+             body_quat_w=np.zeros((30, 30, 4)))
+    assert main(["check-fk", str(clip), str(ref), "--fps", "50"]) == 2
+    assert f"{ref}: joint_pos: DoF count: expected 29" in capsys.readouterr().err
+
+
+def test_a_clip_shorter_than_the_observation_window_is_refused(tmp_path):
+    from telegate_jax.motion import formats, library
+    from telegate_jax.motion.formats import MotionFormatError
+
+    short = tmp_path / "walk_short.csv"
+    np.savetxt(short, np.array([_row()] * 2), delimiter=",")
+    clip = formats.load_clip(short, fps=50, category="walk")
+    try:
+        library.build_library([clip])
+    except MotionFormatError as exc:
+        assert str(exc).startswith(f"{short}: frames: 2 frames") and "at least 21" in str(exc)
+    else:
+        raise AssertionError("a 2-frame clip was accepted")
+    assert not library.is_library_file(tmp_path / "missing.npz")
+    empty = tmp_path / "e.npz"
+    empty.write_bytes(b"")
+    assert not library.is_library_file(empty)      # no EOFError: the reader names the problem

@@ -1,6 +1,7 @@
 """The learning curve: what its panels show (no JAX)."""
 
 import csv
+import math
 
 import pytest
 
@@ -9,17 +10,26 @@ from telegate_jax import plots
 
 def _write_run(run_dir, rows):
     run_dir.mkdir(parents=True, exist_ok=True)
-    keys = ["update", "env_steps"] + [key for key, _, _ in plots.PANELS]
+    keys = list(rows[0])
     with open(run_dir / "metrics.csv", "w", newline="") as f:
         w = csv.DictWriter(f, keys)
         w.writeheader()
         w.writerows(rows)
 
 
-def _rows(failure_rates):
-    return [{"update": i + 1, "env_steps": 655360 * (i + 1), "rollout/episode_length": 17.0 + i,
-             "rollout/tracking_reward": 4.2, "error/body_pos": 0.075, "rollout/failure_rate": f}
-            for i, f in enumerate(failure_rates)]
+def _rows(failure_rates, sr_every=0):
+    rows = []
+    for i, f in enumerate(failure_rates):
+        sr = 0.25 * (i + 1) if sr_every and (i + 1) % sr_every == 0 else float("nan")
+        rows.append({"update": i + 1, "env_steps": 655360 * (i + 1), "rollout/episode_length": 17.0 + i,
+                     "rollout/tracking_reward": 4.2, "error/body_pos": 0.075, "rollout/failure_rate": f,
+                     "eval/sr": sr, "time/wall_min": 2.0 + 0.5 * i})
+    return rows
+
+
+def _axis(fig, title):
+    (ax,) = [a for a in fig.axes if a.get_title().startswith(title)]
+    return ax
 
 
 def test_learning_curve_shows_a_constant_share_on_the_unit_axis(tmp_path):
@@ -27,14 +37,30 @@ def test_learning_curve_shows_a_constant_share_on_the_unit_axis(tmp_path):
     # into a plot of the noise with an offset like "1e-8+1"
     _write_run(tmp_path / "run", _rows([1.0, 1.0, 1.0 - 6e-8, 1.0]))
     fig = plots.learning_curve_figure([tmp_path / "run"])
-    axes = fig.axes
     fig.canvas.draw()
-    low, high = axes[3].get_ylim()
+    low, high = _axis(fig, "share of ended episodes").get_ylim()
     assert low <= 0.0 and high >= 1.0
-    assert all(ax.yaxis.get_offset_text().get_text() == "" for ax in axes)
+    assert all(ax.yaxis.get_offset_text().get_text() == "" for ax in fig.axes)
     # the other panels keep their own scale: episode length 17..20, error in cm
-    assert axes[0].get_ylim()[0] > 10.0
-    assert axes[2].lines[0].get_ydata()[0] == pytest.approx(7.5)
+    assert _axis(fig, "episode length").get_ylim()[0] > 10.0
+    assert _axis(fig, "tracked-body error").lines[0].get_ydata()[0] == pytest.approx(7.5)
+
+
+def test_success_rate_panels_plot_the_evaluated_updates_against_steps_and_minutes(tmp_path):
+    _write_run(tmp_path / "run", _rows([0.9] * 6, sr_every=2))   # SR at updates 2, 4, 6
+    fig = plots.learning_curve_figure([tmp_path / "run"])
+    by_steps = _axis(fig, "success rate, in-training").lines[0]
+    assert list(by_steps.get_xdata()) == pytest.approx([655360 * u / 1e6 for u in (2, 4, 6)])
+    assert list(by_steps.get_ydata()) == pytest.approx([50.0, 100.0, 150.0])
+    by_minutes = _axis(fig, "success rate (%) against wall-clock").lines[0]
+    assert list(by_minutes.get_xdata()) == pytest.approx([2.5, 3.5, 4.5])
+    # the top axis of the steps panel reads the run's wall-clock minutes
+    (top,) = _axis(fig, "success rate, in-training").child_axes
+    assert "wall-clock minutes" in top.get_xlabel()
+    steps_m = 655360 * 3 / 1e6
+    assert float(plots._interp(steps_m, [655360 * u / 1e6 for u in range(1, 7)],
+                               [2.0 + 0.5 * i for i in range(6)])) == pytest.approx(3.0)
+    assert not any(math.isnan(y) for y in by_minutes.get_ydata())
 
 
 def test_learning_curve_writes_png_and_names_a_missing_metrics_file(tmp_path):

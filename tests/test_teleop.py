@@ -174,7 +174,7 @@ def test_targets_reaching_the_pd_are_clamped_and_filtered(policy_dir):
     meta = json.loads((policy_dir / "policy.json").read_text())
     sim = loop.Simulator(meta)
     a = sim.a
-    assert a == pytest.approx(1 - np.exp(-2 * np.pi * 37.5 * 0.002))
+    assert a == pytest.approx(1 - np.exp(-2 * np.pi * 37.5 * meta["control"]["physics_dt"]))
     start = sim.filtered.copy()
     target = robot.JOINT_LIMITS[:, 1] + 1.0                  # beyond every upper limit
     sim.substeps = 1

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import train_helpers
 
+from telegate_jax.envs import curriculum
 from telegate_jax.envs.tracking import TrackingEnv
 from telegate_jax.ppo import runner
 from telegate_jax.stages import expert
@@ -52,15 +53,49 @@ def test_resume_continues_exactly(setup, compiled, tmp_path):
     assert [int(r["update"]) for r in rows] == [1, 2, 3, 4]
 
 
-def test_corrupt_checkpoint_gives_a_clear_error(setup, compiled, tmp_path):
+def _truncate_largest(step_dir):
+    f = max((f for f in step_dir.rglob("*") if f.is_file()), key=lambda f: f.stat().st_size)
+    f.write_bytes(f.read_bytes()[:100])
+    return f
+
+
+def test_a_damaged_latest_checkpoint_falls_back_to_the_newest_intact_one(setup, compiled, tmp_path):
+    """Updates 1 and 2 checkpointed, the latest truncated: the resume names it in one line,
+    continues from checkpoint 1 and logs updates 2.. again (metrics.csv keeps one row each)."""
+    from telegate_jax.ppo import checkpoint, train
+
+    cfg, env, agent, lib = setup
+    half = cfg.copy_and_resolve_references()
+    half.num_updates, half.checkpoint_every = 2, 1
+    runner.run(half, env, agent, lib, tmp_path / "run", quiet=True, compiled=compiled)
+    _truncate_largest(tmp_path / "run" / "checkpoints" / "2")
+    run = tmp_path / "run"
+    why = checkpoint.damage(run / "checkpoints" / "2", run / "checkpoints.sums" / "2.json")
+    assert "has 100 bytes, " in why
+    lines = []
+    ckpt = checkpoint.Checkpointer(tmp_path / "run", warn=lines.append)
+    fresh = runner.init_state(env, agent, cfg, env.default_params(lib), lib.to_device(), train.make_mesh())
+    restored = ckpt.restore(fresh, env.template)
+    ckpt.close()
+    assert int(restored.update) == 1
+    assert lines[0].startswith(f"{tmp_path / 'run' / 'checkpoints' / '2'}: damaged checkpoint: ")
+    assert "trying the previous one" in lines[0] and "newest intact" in lines[1]
+    summary, _ = runner.run(cfg, env, agent, lib, tmp_path / "run", resume=True, quiet=True,
+                            compiled=compiled)
+    assert summary["updates"] == cfg.num_updates
+    updates = [int(r["update"]) for r in csv.DictReader(open(tmp_path / "run" / "metrics.csv"))]
+    assert updates == list(range(1, cfg.num_updates + 1))
+
+
+def test_no_intact_checkpoint_is_one_clear_error(setup, compiled, tmp_path):
+    from telegate_jax.ppo import checkpoint
+
     cfg, env, agent, lib = setup
     half = cfg.copy_and_resolve_references()
     half.num_updates = 1
     runner.run(half, env, agent, lib, tmp_path / "run", quiet=True, compiled=compiled)
-    for f in (tmp_path / "run" / "checkpoints" / "1").rglob("*"):
-        if f.is_file() and f.stat().st_size > 1000:
-            f.write_bytes(b"\0" * 10)
-    with pytest.raises(RuntimeError, match=r"checkpoints/1: cannot restore"):
+    _truncate_largest(tmp_path / "run" / "checkpoints" / "1")
+    with pytest.raises(checkpoint.CheckpointError, match=r"no intact checkpoint to resume from \(tried 1\)"):
         runner.run(cfg, env, agent, lib, tmp_path / "run", resume=True, quiet=True, compiled=compiled)
 
 
@@ -134,3 +169,138 @@ def test_net_precision_reaches_the_update_s_network_dots_but_not_the_physics(mon
     tagged = [ln for ln in bf16x3 if "bf16" in ln]
     assert len(plain) == len(bf16x3) and not any("bf16" in ln for ln in plain)
     assert 0 < len(tagged) < len(bf16x3)
+
+
+def test_portable_checkpoint_restores_every_field_bitwise_and_continues(setup, compiled, tmp_path):
+    """RUN/portable holds everything but the envs; --init_from continues from it with fresh
+    envs: every restored field equals the saved one bit for bit, and training goes on from
+    the saved update."""
+    from telegate_jax.ppo import checkpoint, train
+
+    cfg, env, agent, lib = setup
+    half = cfg.copy_and_resolve_references()
+    half.num_updates = 2
+    _, saved = runner.run(half, env, agent, lib, tmp_path / "a", quiet=True, compiled=compiled)
+    portable = tmp_path / "a" / "portable"
+    manifest = checkpoint.read_portable_manifest(portable)
+    assert manifest["meta"]["update"] == 2 and manifest["meta"]["wall_min"] > 0
+    assert all(f.stat().st_size <= checkpoint.PORTABLE_SHARD_BYTES for f in portable.iterdir())
+    fresh = runner.init_state(env, agent, cfg, env.default_params(lib), lib.to_device(), train.make_mesh())
+    restored, meta = checkpoint.load_portable(portable, fresh)
+    for field in checkpoint.PORTABLE_FIELDS:
+        a, b = jax.device_get((getattr(saved, field), getattr(restored, field)))
+        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+            assert x.dtype == y.dtype and x.shape == y.shape
+            np.testing.assert_array_equal(x, y)
+    summary, cont = runner.run(cfg, env, agent, lib, tmp_path / "b", init_from=portable, quiet=True,
+                               compiled=compiled)
+    assert int(cont.update) == cfg.num_updates and summary["wall_min"] > meta["wall_min"]
+    rows = list(csv.DictReader(open(tmp_path / "b" / "metrics.csv")))
+    assert [int(r["update"]) for r in rows] == [3, 4]
+
+
+def test_portable_checkpoint_of_the_paper_sized_expert_fits_its_limits(tmp_path):
+    """The walk_run expert's parameters and Adam state (no envs) in shards of <= 15 MiB,
+    <= 60 MiB in all; a checkpoint of another architecture is refused naming the field."""
+    from telegate_jax.ppo import checkpoint, train
+
+    cfg = expert.expert_config()
+    agent = expert.make_agent(cfg)
+    obs = jax.tree_util.tree_map(lambda x: x[:1], train_helpers.example_observation())
+    params = agent.init(jax.random.PRNGKey(0), obs)
+    opt = train.make_optimizer(cfg)
+    ts = train.TrainState(params=params, opt_state=opt.init(params),
+                          normalizer=agent.init_normalizer(obs), curriculum=curriculum.init(19),
+                          env_state=None, policy_keys=None, key=jax.random.PRNGKey(1),
+                          update=jax.numpy.zeros((), jax.numpy.int32))
+    files = checkpoint.save_portable(tmp_path / "p", ts, {"update": 0})
+    sizes = [f.stat().st_size for f in files]
+    assert max(sizes) <= 15 * 2**20 and sum(sizes) <= 60 * 2**20, sizes
+    from telegate_jax.nets.policy import Actor
+
+    small_agent = expert.make_agent(train_helpers.tiny_config())
+    small_agent.actor = Actor(hidden=(64, 64))
+    other = ts.replace(params=small_agent.init(jax.random.PRNGKey(0), obs))
+    other = other.replace(opt_state=opt.init(other.params))
+    with pytest.raises(checkpoint.PortableCheckpointError, match=r"part-\d+\.npz: field .*actor"):
+        checkpoint.load_portable(tmp_path / "p", other)
+
+
+def test_resume_drops_rows_logged_after_the_restored_checkpoint(setup, compiled, tmp_path):
+    """A run killed after logging update 3 but before its checkpoint resumes from update 2;
+    metrics.csv must not hold update 3 twice."""
+    cfg, env, agent, lib = setup
+    half = cfg.copy_and_resolve_references()
+    half.num_updates = 2
+    runner.run(half, env, agent, lib, tmp_path / "r", quiet=True, compiled=compiled)
+    path = tmp_path / "r" / "metrics.csv"
+    rows = list(csv.reader(open(path)))
+    with open(path, "a", newline="") as f:
+        csv.writer(f).writerow(["3"] + rows[-1][1:])   # logged, never checkpointed
+    runner.run(cfg, env, agent, lib, tmp_path / "r", resume=True, quiet=True, compiled=compiled)
+    updates = [int(r["update"]) for r in csv.DictReader(open(path))]
+    assert updates == [1, 2, 3, 4]
+
+
+def test_in_training_evaluation_logs_the_evaluate_protocol(setup, compiled, tmp_path):
+    """eval/* columns appear every eval_every updates and after the last one, NaN between,
+    and equal what `evaluate` reports for the same parameters."""
+    from telegate_jax import evaluate
+    from telegate_jax.evaluate.in_training import TrainingEvaluator
+    from telegate_jax.stages.runs import LoadedRun
+
+    cfg, env, agent, lib = setup
+    run_cfg = cfg.copy_and_resolve_references()
+    run_cfg.num_updates, run_cfg.eval_every, run_cfg.eval_seeds = 3, 2, 2
+    run_cfg.env.max_episode_steps = 40   # short evaluation episodes: a cheap CPU test
+    evaluator = TrainingEvaluator(run_cfg, agent, lib, compiled=compiled)
+    _, ts = runner.run(run_cfg, env, agent, lib, tmp_path / "e", quiet=True, compiled=compiled,
+                       evaluator=evaluator)
+    rows = list(csv.DictReader(open(tmp_path / "e" / "metrics.csv")))
+    evaluated = [int(r["update"]) for r in rows if r["eval/sr"] != "nan"]
+    assert evaluated == [2, 3]
+    assert all(float(r["time/wall_min"]) > 0 for r in rows)
+    last = rows[-1]
+    loaded = LoadedRun(tmp_path / "e", 3, run_cfg, agent, ts.params, ts.normalizer)
+    ref = evaluate.evaluate_run(loaded, lib, evaluate.Settings(seeds=2), compiled=compiled, progress=False)
+    overall = ref["summary"]["overall"]
+    assert float(last["eval/sr"]) == pytest.approx(overall["sr"]["mean"])
+    assert float(last["eval/mpjpe_all_mm"]) == pytest.approx(overall["all"]["mpjpe"]["mean"], rel=1e-5)
+
+
+def test_recipe_switch_moves_only_the_fields_left_at_the_recipe(monkeypatch):
+    from telegate_jax.stages import recipes
+
+    base = train_helpers.tiny_config()            # the file set num_envs=4 (not the recipe's)
+    cfg = base.copy_and_resolve_references()
+    cfg.recipe = "paper"
+    cfg.learning_rate = 5e-4                      # set on the command line too
+    recipes.switch(cfg, base, overridden={"recipe", "learning_rate"})
+    assert cfg.num_envs == 4 and cfg.learning_rate == 5e-4
+    assert cfg.lr_schedule == "constant" and cfg.env.profile == "default" and cfg.env.start_frame == "first"
+    assert cfg.update_epochs == 1                 # tiny_config's own value stays
+    paper = expert.expert_config(recipe="paper")
+    assert (paper.num_envs, paper.num_minibatches, paper.learning_rate) == (32768, 32, 3e-4)
+    with pytest.raises(ValueError, match="recipe 'fastest'"):
+        expert.expert_config(recipe="fastest")
+
+
+def test_adaptive_kl_schedule_moves_the_learning_rate_by_the_policy_change():
+    from telegate_jax.ppo import train
+
+    cfg = train_helpers.tiny_config()
+    lr = jax.numpy.float32(1e-3)
+    assert float(train.adapt_learning_rate(lr, 0.05, cfg)) == pytest.approx(1e-3 / 1.5)    # KL > 2 x 0.01
+    assert float(train.adapt_learning_rate(lr, 0.001, cfg)) == pytest.approx(1.5e-3)       # KL < 0.005
+    assert float(train.adapt_learning_rate(lr, 0.01, cfg)) == pytest.approx(1e-3)
+    assert float(train.adapt_learning_rate(lr, 0.0, cfg)) == pytest.approx(1e-3)           # first minibatch
+    assert float(train.adapt_learning_rate(jax.numpy.float32(1e-2), 1e-4, cfg)) == pytest.approx(1e-2)
+
+
+def test_train_help_exits_0_and_lists_the_flags():
+    proc = subprocess.run([sys.executable, "-m", "telegate_jax.train", "--help"], capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "--config: experiment config file (required)" in proc.stdout
+    assert "--init_from" in proc.stdout and "--category" in proc.stdout
+    assert "default: 'None'" not in proc.stdout

@@ -20,6 +20,19 @@ def sway_clip(seconds=3.0, name="walk_sway"):
     return kinematics.make_clip(name, pos, quat, joints, fps, category="walk")
 
 
+def example_observation(batch=1):
+    """Zero observations of the env's shapes (for building networks without an env)."""
+    import jax.numpy as jnp
+
+    from telegate_jax.envs import observations as obs
+    from telegate_jax.envs.tracking import CRITIC_DIM
+
+    z = lambda *shape: jnp.zeros((batch,) + shape)  # noqa: E731
+    return obs.Observation(proprio=z(obs.PROPRIO_DIM), ref=z(obs.REF_DIM),
+                           history=z(obs.NUM_HISTORY, obs.REF_DIM), future=z(obs.NUM_FUTURE, obs.REF_DIM),
+                           critic=z(CRITIC_DIM))
+
+
 def tiny_library():
     return library.build_library([sway_clip()])
 

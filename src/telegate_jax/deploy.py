@@ -6,6 +6,8 @@
     action, expert = policy.act(o, hist[-1], hist)    # residual (29,), expert index
     q_target = policy.target(action, q_ref)           # q_ref + alpha a, clamped
 
+    python -m telegate_jax.deploy --policy DIR --check    # validate, summarise, time one step
+
 A robot computer needs only this module, `telegate_jax.robot` (plain tables) and the
 export folder. What it computes is exactly the training code's deterministic action
 (`ExpertAgent.deterministic`, or the gate's argmax expert), written out layer by layer:
@@ -91,6 +93,13 @@ def quat_rotate_inv(q, v):
     w, u = q[..., :1], -q[..., 1:]
     t = 2.0 * np.cross(u, v)
     return v + w * t + np.cross(u, t)
+
+
+def body_pos_local(body_pos, body_quat):
+    """Body positions relative to the pelvis (body 0), in the pelvis frame: the numpy twin
+    of `envs.frames.body_pos_local` (tested equal)."""
+    body_pos, body_quat = np.asarray(body_pos), np.asarray(body_quat)
+    return quat_rotate_inv(np.broadcast_to(body_quat[0], body_pos.shape[:-1] + (4,)), body_pos - body_pos[0])
 
 
 def projected_gravity(q):
@@ -448,3 +457,62 @@ def _check_shapes(path, experts, pdim, rdim):
         if e.encoder is not None and e.encoder.embed[0].shape[0] != rdim:
             raise PolicyFormatError(path, f"expert{k}/encoder/embed takes {e.encoder.embed[0].shape[0]} "
                                           f"inputs, expected {rdim}")
+
+
+# ---------------------------------------------------------------- CLI
+
+def summary(policy: Policy) -> str:
+    meta = policy.meta
+    ctrl, src = meta["control"], meta.get("source", {})
+    gate = "" if policy.gate is None else f", gate {policy.gate.mode}"
+    return (f"{meta['kind']} policy, experts {list(policy.groups)}{gate}; exported from "
+            f"{src.get('run', '?')} step {src.get('step', '?')} by {src.get('exported_by', '?')}; "
+            f"control {1 / float(ctrl['dt']):g} Hz, physics {ctrl['physics_dt']} s x {ctrl['substeps']}, "
+            f"alpha {ctrl['alpha']}")
+
+
+def step_latency(policy: Policy, repeats: int = 200) -> dict:
+    """Seconds per `act` on a standing observation (p50, p99, max), after a warm-up."""
+    import time
+
+    dim = int(policy.meta["observation"]["ref_dim"])
+    ring = HistoryRing(policy.history_offsets, dim)
+    ring.push(np.zeros(dim, np.float32))
+    o = np.zeros(int(policy.meta["observation"]["proprio_dim"]), np.float32)
+    window = ring.window()
+    times = []
+    for i in range(repeats + 20):
+        t0 = time.perf_counter()
+        policy.act(o, window[-1], window)
+        if i >= 20:
+            times.append(time.perf_counter() - t0)
+    t = np.asarray(times)
+    return {"p50": float(np.percentile(t, 50)), "p99": float(np.percentile(t, 99)), "max": float(t.max())}
+
+
+def main(argv=None) -> int:
+    import argparse
+    import sys
+
+    ap = argparse.ArgumentParser(prog="python -m telegate_jax.deploy",
+                                 description="Check an exported policy with numpy alone: load and "
+                                             "validate it, print its summary and one step's latency.")
+    ap.add_argument("--policy", required=True, help="export folder (policy.json + policy.npz)")
+    ap.add_argument("--check", action="store_true", help="validate and time (the only action; default)")
+    ap.add_argument("--repeats", type=int, default=200, help="steps timed")
+    args = ap.parse_args(argv)
+    limit_blas_threads(1)
+    try:
+        policy = load_policy(args.policy)
+    except PolicyFormatError as exc:
+        print(f"deploy: error: {exc}", file=sys.stderr)
+        return 2
+    print(summary(policy))
+    lat = step_latency(policy, max(args.repeats, 1))
+    print(f"one step (observation -> action): p50 {lat['p50'] * 1e3:.2f} ms, p99 {lat['p99'] * 1e3:.2f} ms, "
+          f"max {lat['max'] * 1e3:.2f} ms over {max(args.repeats, 1)} steps")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -164,9 +164,11 @@ def _hidden(arrays, prefix):
 
 
 def build_export(experts: list[dict], *, gate: dict | None = None, alpha: float = 1.0,
-                 profile=(0.002, 10), source: dict | None = None):
+                 profile=(0.002, 10), source: dict | None = None, termination: dict | None = None):
     """(arrays, meta) of an export. `experts`: dicts with actor, vae (or None), norm
-    ({"proprio", "ref"}), group; `gate`: {"params": Gate params, "norm": {...}, "mode"}."""
+    ({"proprio", "ref"}), group; `gate`: {"params": Gate params, "norm": {...}, "mode"};
+    `termination`: the env's failure thresholds {"body_threshold", "shoulder_threshold"}
+    (m), which the teleop loop applies to say when the robot failed."""
     from telegate_jax.envs import observations
     from telegate_jax.motion.library import FUTURE_OFFSETS, HISTORY_OFFSETS
 
@@ -207,8 +209,14 @@ def build_export(experts: list[dict], *, gate: dict | None = None, alpha: float 
             "torque_limits": robot.TORQUE_LIMITS.tolist(),
             "feet_bodies": [robot.BODY_NAMES[i] for i in robot.FEET],
             "tracked_bodies": [robot.BODY_NAMES[i] for i in robot.TRACKED_BODIES],
+            "shoulder_bodies": [robot.BODY_NAMES[i] for i in robot.SHOULDERS],
         },
-        "control": {"dt": 0.02, "physics_dt": physics_dt, "substeps": substeps, "alpha": float(alpha),
+        "termination": {"body_threshold": 0.5, "shoulder_threshold": 0.3, **(termination or {}),
+                        "rule": "failed when a tracked body is more than body_threshold (m) from its "
+                                "reference, both relative to their pelvis in the pelvis frame, or a "
+                                "shoulder's height is more than shoulder_threshold (m) off"},
+        "control": {"dt": robot.CONTROL_DT, "physics_dt": physics_dt, "substeps": substeps,
+                    "alpha": float(alpha),
                     "lowpass_hz": LOWPASS_HZ,
                     "target": "clip(q_ref + alpha * action, joint_limits)",
                     "pd": "clip(kp (q_target - q) - kd qd, -torque_limits, torque_limits)"},
@@ -294,8 +302,12 @@ def export_run(run_dir, out, *, step=None, force=False) -> Path:
     run = load_run(run_dir, step)
     experts, gate = run_parts(run.cfg, run.params, run.normalizer)
     source = {"run": Path(run_dir).resolve().name, "step": run.step, "stage": run.cfg.get("stage", "expert")}
-    arrays, meta = build_export(experts, gate=gate, alpha=float(run.cfg.env.alpha),
-                                profile=PROFILES[run.cfg.env.get("profile", "default")], source=source)
+    env = run.cfg.env
+    termination = {"body_threshold": float(env.get("body_threshold", 0.5)),
+                   "shoulder_threshold": float(env.get("shoulder_threshold", 0.3))}
+    arrays, meta = build_export(experts, gate=gate, alpha=float(env.alpha),
+                                profile=PROFILES[env.get("profile", "default")], source=source,
+                                termination=termination)
     return write_export(out, arrays, meta, force=force)
 
 

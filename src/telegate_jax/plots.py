@@ -1,20 +1,28 @@
 """Plots of training runs. `python -m telegate_jax.plots learning-curve RUN [RUN ...] --out x.png`
 
 The learning curve shows, against env steps, the mean length of episodes that ended,
-the per-step tracking reward, the mean tracked-body error (cm) and the failure share.
+the per-step tracking reward, the mean tracked-body error (cm) and the failure share of
+the training rollouts; and the success rate of the in-training evaluation
+(`eval/sr`, the `telegate_jax.evaluate` protocol) twice: against env steps, with the
+first run's wall-clock minutes since its process started (compile included) on the top
+axis, and against those minutes directly, which compares runs of different speeds.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import math
 import sys
 from pathlib import Path
+
+from telegate_jax import robot
 
 PANELS = (("rollout/episode_length", "episode length (steps)", 1.0),
           ("rollout/tracking_reward", "tracking reward (sum of weighted terms)", 1.0),
           ("error/body_pos", "tracked-body error (cm)", 100.0),
           ("rollout/failure_rate", "share of ended episodes that failed", 1.0))
+SR_KEY, MINUTES_KEY = "eval/sr", "time/wall_min"
 
 
 def read_metrics(run_dir) -> dict:
@@ -32,22 +40,70 @@ def read_metrics(run_dir) -> dict:
 SHARE_PANELS = {"rollout/failure_rate"}
 
 
+def _evaluated(m, x_key):
+    """(x, SR %) at the updates that ran the in-training evaluation."""
+    pts = [(x, 100.0 * y) for x, y in zip(m.get(x_key, []), m.get(SR_KEY, [])) if math.isfinite(y)]
+    return [p[0] for p in pts], [p[1] for p in pts]
+
+
+def _interp(x, xs, ys):
+    """Piecewise-linear y(x) through (xs, ys), extended linearly at both ends."""
+    if len(xs) < 2:
+        return x * 0.0 + (ys[0] if ys else 0.0)
+    import numpy as np
+
+    x = np.asarray(x, float)
+    y = np.interp(x, xs, ys)
+    lo = (ys[1] - ys[0]) / max(xs[1] - xs[0], 1e-12)
+    hi = (ys[-1] - ys[-2]) / max(xs[-1] - xs[-2], 1e-12)
+    return np.where(x < xs[0], ys[0] + (x - xs[0]) * lo, np.where(x > xs[-1], ys[-1] + (x - xs[-1]) * hi, y))
+
+
 def learning_curve_figure(run_dirs):
-    """The learning curve's figure (2 x 2 panels, one line per run), not yet saved."""
-    fig, axes = _pyplot().subplots(2, 2, figsize=(11, 7))
+    """The learning curve's figure (2 x 3 panels, one line per run), not yet saved."""
+    fig, axes = _pyplot().subplots(2, 3, figsize=(15, 7))
+    panels = [axes[0, 0], axes[0, 1], axes[1, 0], axes[1, 1]]
+    sr_steps, sr_minutes = axes[0, 2], axes[1, 2]
+    first = None
     for run in run_dirs:
         m = read_metrics(run)
+        name = Path(run).name
         steps = [s / 1e6 for s in m["env_steps"]]
-        for ax, (key, label, scale) in zip(axes.flat, PANELS, strict=True):
+        for ax, (key, _, scale) in zip(panels, PANELS, strict=True):
             if key in m:
-                ax.plot(steps, [v * scale for v in m[key]], label=Path(run).name)
-            ax.set_title(label, fontsize=10)
-            ax.set_xlabel("env steps (M)")
-            ax.grid(alpha=0.3)
-            ax.ticklabel_format(axis="y", useOffset=False)
-            if key in SHARE_PANELS:
-                ax.set_ylim(-0.02, 1.02)
-    axes.flat[0].legend(fontsize=8)
+                ax.plot(steps, [v * scale for v in m[key]], label=name)
+        m["env_steps_m"] = steps
+        x, sr = _evaluated(m, "env_steps_m")
+        if x:
+            sr_steps.plot(x, sr, marker="o", ms=3, label=name)
+        x, sr = _evaluated(m, MINUTES_KEY)
+        if x:
+            sr_minutes.plot(x, sr, marker="o", ms=3, label=name)
+        if first is None and MINUTES_KEY in m:
+            first = (steps, m[MINUTES_KEY])
+    for ax, (key, label, _) in zip(panels, PANELS, strict=True):
+        ax.set_title(label, fontsize=10)
+        if key in SHARE_PANELS:
+            ax.set_ylim(-0.02, 1.02)
+    for ax in panels + [sr_steps]:
+        ax.set_xlabel("env steps (M)")
+    sr_steps.set_title("success rate, in-training evaluation (%)", fontsize=10)
+    sr_minutes.set_title("success rate (%) against wall-clock time", fontsize=10)
+    sr_minutes.set_xlabel("minutes since the process started (compile included)")
+    for ax in (sr_steps, sr_minutes):
+        ax.set_ylim(-2, 102)
+    if first is not None and len(first[0]) >= 2:
+        steps, minutes = first
+        top = sr_steps.secondary_xaxis("top", functions=(lambda x: _interp(x, steps, minutes),
+                                                         lambda t: _interp(t, minutes, steps)))
+        top.set_xlabel("wall-clock minutes" + (f" ({Path(run_dirs[0]).name})" if len(run_dirs) > 1 else ""),
+                       fontsize=8)
+    for ax in axes.flat:
+        ax.grid(alpha=0.3)
+        ax.ticklabel_format(axis="y", useOffset=False)
+    axes[0, 0].legend(fontsize=8)
+    if sr_minutes.lines:
+        sr_minutes.legend(fontsize=8)
     fig.tight_layout()
     return fig
 
@@ -106,13 +162,11 @@ def expert_switching(t, q_target, choice, num_experts: int, out, title="", joint
     background colour: do the commands jump when the gate switches?"""
     import numpy as np
 
-    from telegate_jax import robot
-
     plt = _pyplot()
     t, q, ch = np.asarray(t), np.degrees(np.asarray(q_target)), np.asarray(choice)
     fig, ax = plt.subplots(figsize=(10, 4))
     colours = plt.get_cmap("Pastel1" if num_experts <= 9 else "tab20")
-    dt = float(t[1] - t[0]) if len(t) > 1 else 0.02
+    dt = float(t[1] - t[0]) if len(t) > 1 else robot.CONTROL_DT
     start = 0
     for i in range(1, len(ch) + 1):
         if i == len(ch) or ch[i] != ch[start]:
@@ -138,16 +192,14 @@ def expert_switching(t, q_target, choice, num_experts: int, out, title="", joint
 VAE_JOINTS = ("left_hip_pitch_joint", "left_knee_joint", "left_shoulder_pitch_joint")
 
 
-def vae_prediction(traces: dict, out, *, dt=0.02, offsets=(5, 10, 20), title="",
+def vae_prediction(traces: dict, out, *, dt=robot.CONTROL_DT, offsets=(5, 10, 20), title="",
                    joints=VAE_JOINTS) -> Path:
     """Predicted versus true future reference (the farthest offset of M_t^+) for one clip
     per category: pelvis height and a few joints. traces: {category: {"pred", "future":
     (T, 3, 70), "alive": (T,)}}."""
     import numpy as np
 
-    from telegate_jax import robot
-    from telegate_jax.envs.observations import REF_LAYOUT
-
+    REF_LAYOUT = robot.REF_LAYOUT
     plt = _pyplot()
     cols = [("pelvis height (m)", REF_LAYOUT["pelvis_height"][0], 1.0)] + [
         (f"{n.replace('_joint', '')} (deg)", REF_LAYOUT["joint_pos"][0] + robot.joint_index(n), 180 / np.pi)

@@ -245,6 +245,7 @@ def _parser():
 def main(argv=None, compiled: dict | None = None) -> int:
     args = _parser().parse_args(argv)
     from telegate_jax import evaluate, jax_cache
+    from telegate_jax.evaluate.cli import load_runs
 
     jax_cache.enable()
     try:
@@ -253,7 +254,7 @@ def main(argv=None, compiled: dict | None = None) -> int:
                                      randomize_scale=args.randomize_scale, pushes=args.pushes).validate()
         if Path(args.out).suffix.lower() not in (".mp4", ".gif"):
             raise RenderError(f"{args.out}: write .mp4 or .gif")
-        (run,) = evaluate._load_runs([args.run], args.step)
+        (run,) = load_runs([args.run], args.step)
         library = load_clip_library(args.clip, clip_fps=args.clip_fps, category=args.category)
         n_clip = int(library.clip_length[0])
         idx = frame_indices(n_clip, args.fps, args.seconds)

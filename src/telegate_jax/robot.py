@@ -3,7 +3,7 @@
 Everything here is plain numpy/python data read once from the fixed tables
 below; nothing depends on jax, so `deploy` and `teleop` may import it.
 
-Joint order is the MuJoCo G1 order (DESIGN.md); body order is the depth-first
+Joint order is the MuJoCo G1 order (docs/design.md); body order is the depth-first
 order of `robots/g1/g1.xml` with body 0 = pelvis (the world body is dropped).
 The tables are checked against the MJCF by `tests/test_robot.py`.
 """
@@ -101,7 +101,7 @@ _MOTOR_OF_JOINT = (
     "5020", "5020", "5020", "5020", "5020", "4010", "4010",
     "5020", "5020", "5020", "5020", "5020", "4010", "4010",
 )
-MOTOR_ARMATURE = {  # kg m^2, reflected rotor inertia (DESIGN.md)
+MOTOR_ARMATURE = {  # kg m^2, reflected rotor inertia (docs/design.md)
     "5020": 0.003609725, "7520_14": 0.010177520, "7520_22": 0.025101925,
     "4010": 0.00425, "5020x2": 0.0072195,
 }
@@ -173,6 +173,18 @@ ARM_JOINTS = np.arange(15, 29, dtype=np.int32)
 
 # The sole is 0.035 m below the ankle-roll frame (foot capsules at z=-0.025, r=0.01).
 SOLE_OFFSET = np.array([0.04, 0.0, -0.035])
+
+# The policy acts every CONTROL_DT seconds (50 Hz, the paper's rate); the physics
+# profiles (envs.tracking.PROFILES) split it into substeps.
+CONTROL_DT = 0.02
+
+# Slices of the reference frame m_t (70) and the proprioception o_t (96) (docs/design.md): the
+# env builds them in this order; evaluation, plots and the export read them from here,
+# without jax.
+REF_LAYOUT = {"gravity": (0, 3), "lin_vel": (3, 6), "ang_vel": (6, 9), "joint_pos": (9, 38),
+              "joint_vel": (38, 67), "pelvis_height": (67, 68), "feet_height": (68, 70)}
+PROPRIO_LAYOUT = {"gravity": (0, 3), "lin_vel": (3, 6), "gyro": (6, 9), "joint_pos": (9, 38),
+                  "joint_vel": (38, 67), "prev_target": (67, 96)}
 
 # Motion categories and the expert groups of the paper (Sec. III-C).
 CATEGORIES: tuple[str, ...] = ("walk", "run", "dance", "martial_arts", "fall_recovery", "jump")

@@ -273,7 +273,7 @@ def _parse_breakdown(text):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m telegate_jax.envs.bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--num-envs", type=int, nargs="+", default=[8])
     p.add_argument("--steps", type=int, default=50)

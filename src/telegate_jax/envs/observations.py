@@ -1,4 +1,4 @@
-"""Observations of the tracking env (DESIGN.md "Tracking env").
+"""Observations of the tracking env (docs/design.md "Tracking env").
 
 - reference frame m_t (70): gravity in the reference pelvis frame 3, reference pelvis
   linear 3 and angular 3 velocity in the pelvis frame, reference joint positions 29 and
@@ -27,6 +27,7 @@ from flax import struct
 
 from telegate_jax import robot
 from telegate_jax.envs import quat
+from telegate_jax.envs.frames import body_pos_local
 from telegate_jax.motion.library import FUTURE_OFFSETS, HISTORY_OFFSETS, MotionLibrary
 
 REF_DIM = 70
@@ -35,11 +36,9 @@ NUM_HISTORY = len(HISTORY_OFFSETS)
 NUM_FUTURE = len(FUTURE_OFFSETS)
 FEET = jnp.asarray(robot.FEET)
 
-# slices of m_t and o_t, also written into the export's observation layout
-REF_LAYOUT = {"gravity": (0, 3), "lin_vel": (3, 6), "ang_vel": (6, 9), "joint_pos": (9, 38),
-              "joint_vel": (38, 67), "pelvis_height": (67, 68), "feet_height": (68, 70)}
-PROPRIO_LAYOUT = {"gravity": (0, 3), "lin_vel": (3, 6), "gyro": (6, 9), "joint_pos": (9, 38),
-                  "joint_vel": (38, 67), "prev_target": (67, 96)}
+# slices of m_t and o_t (robot.py keeps them, jax-free)
+REF_LAYOUT = robot.REF_LAYOUT
+PROPRIO_LAYOUT = robot.PROPRIO_LAYOUT
 
 
 @struct.dataclass
@@ -100,11 +99,6 @@ def noisy_ref(m, key, noise: NoiseScales, scale):
     dv = scale * noise.ref_lin_vel * jax.random.uniform(k1, shape, minval=-1.0, maxval=1.0)
     dw = scale * noise.ref_ang_vel * jax.random.uniform(k2, shape, minval=-1.0, maxval=1.0)
     return m.at[..., 3:6].add(dv).at[..., 6:9].add(dw)
-
-
-def body_pos_local(body_pos, body_quat):
-    """Body positions relative to the pelvis, in the pelvis frame: (30, 3)."""
-    return quat.rotate_inv(body_quat[0], body_pos - body_pos[0])
 
 
 def observe(library, frame, history_idx, future_idx, qpos, qvel, prev_target, robot_body_pos,

@@ -1,7 +1,10 @@
 """Reward terms of the paper's Table (13 tracking terms, 9 penalties), each a pure function.
 
 `r_t = dt * (sum_i w_i r_i^track + sum_j w_j r_j^reg)` with the paper's weights
-(`RewardWeights`) and dt = 0.02 s. Tracking terms lie in (0, 1] and equal 1 at the
+(`RewardWeights`) and dt = 0.02 s; each tracking term is exp(-s_i * error_i) with its
+scale s_i in `RewardScales`. Both live in the env config (`env.reward_weights`,
+`env.reward_scales`) and in `EnvParams`, so a weight or a scale is changed in one place
+(`--config.env.reward_scales.foot_pos=5`) without recompiling. Tracking terms lie in (0, 1] and equal 1 at the
 reference; penalties are non-negative magnitudes with negative weights.
 
 Frames. Body positions are compared relative to the pelvis in each side's own pelvis
@@ -37,12 +40,12 @@ capsules touches the floor; self-collision counts the self pairs in contact.
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 from flax import struct
 
 from telegate_jax import robot
-from telegate_jax.envs import quat
+from telegate_jax.envs import frames, quat
+from telegate_jax.envs.frames import BodyState
 
 UPPER = jnp.asarray(robot.UPPER_BODY)
 LOWER = jnp.asarray(robot.LOWER_BODY)
@@ -76,6 +79,25 @@ class RewardWeights:
     joint_smoothness: float = -1e-6
 
 
+@struct.dataclass
+class RewardScales:
+    """s_i of the tracking terms exp(-s_i * error_i) (the table above)."""
+
+    upper_body_pos: float = 10.0
+    lower_body_pos: float = 10.0
+    foot_pos: float = 10.0
+    body_rot: float = 10.0
+    body_lin_vel: float = 0.2
+    body_ang_vel: float = 0.02
+    joint_pos: float = 0.1
+    joint_vel: float = 1.0
+    root_lin_vel: float = 1.0
+    root_ang_vel: float = 0.1
+    roll_pitch: float = 5.0
+    root_height: float = 10.0
+    foot_height: float = 10.0
+
+
 TRACKING_TERMS = ("upper_body_pos", "lower_body_pos", "foot_pos", "body_rot", "body_lin_vel",
                   "body_ang_vel", "joint_pos", "joint_vel", "root_lin_vel", "root_ang_vel",
                   "roll_pitch", "root_height", "foot_height")
@@ -83,66 +105,38 @@ PENALTY_TERMS = ("action_rate", "torque", "joint_pos_limit", "joint_vel_limit", 
                  "termination", "foot_slip", "foot_contact_ang_vel", "joint_smoothness")
 
 
-@struct.dataclass
-class BodyState:
-    """World-frame kinematics of the robot or of the reference at one instant."""
-
-    body_pos: jax.Array      # (30, 3)
-    body_quat: jax.Array     # (30, 4)
-    body_lin_vel: jax.Array  # (30, 3)
-    body_ang_vel: jax.Array  # (30, 3)
-    joint_pos: jax.Array     # (29,)
-    joint_vel: jax.Array     # (29,)
-
-
-def reference_state(library, frame) -> BodyState:
-    return BodyState(library.body_pos_w[frame], library.body_quat_w[frame],
-                     library.body_lin_vel_w[frame], library.body_ang_vel_w[frame],
-                     library.joint_pos[frame], library.joint_vel[frame])
-
-
-def _local_pos(s: BodyState):
-    return quat.rotate_inv(s.body_quat[0], s.body_pos - s.body_pos[0])
-
-
-def _local_vel(s: BodyState, v):
-    return quat.rotate_inv(s.body_quat[0], v)
-
-
-def _yaw(q):
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-
-
-def _pos_error(robot_s, ref_s):
-    return jnp.linalg.norm(_local_pos(robot_s) - _local_pos(ref_s), axis=-1)  # (30,)
-
-
-def tracking_terms(robot_s: BodyState, ref_s: BodyState) -> dict:
-    """The 13 tracking terms, each in (0, 1], 1 at the reference."""
-    pos_err = _pos_error(robot_s, ref_s)
-    heading = quat.from_yaw(_yaw(robot_s.body_quat[0]) - _yaw(ref_s.body_quat[0]))
+def tracking_errors(robot_s: BodyState, ref_s: BodyState) -> dict:
+    """The error each tracking term penalises (the table above), by term."""
+    pos_err = frames.pos_errors(robot_s, ref_s)
+    heading = quat.from_yaw(frames.yaw(robot_s.body_quat[0]) - frames.yaw(ref_s.body_quat[0]))
     ref_rot = quat.mul(heading[None], ref_s.body_quat)
     rot_err = quat.angle(quat.mul(quat.conj(ref_rot), robot_s.body_quat))
-    lin_err = _local_vel(robot_s, robot_s.body_lin_vel) - _local_vel(ref_s, ref_s.body_lin_vel)
-    ang_err = _local_vel(robot_s, robot_s.body_ang_vel) - _local_vel(ref_s, ref_s.body_ang_vel)
+    local = frames.pelvis_frame
+    lin_err = local(robot_s, robot_s.body_lin_vel) - local(ref_s, ref_s.body_lin_vel)
+    ang_err = local(robot_s, robot_s.body_ang_vel) - local(ref_s, ref_s.body_ang_vel)
     rp_err = quat.roll_pitch(robot_s.body_quat[0]) - quat.roll_pitch(ref_s.body_quat[0])
     foot_h = robot_s.body_pos[FEET, 2] - ref_s.body_pos[FEET, 2]
     return {
-        "upper_body_pos": jnp.exp(-10.0 * pos_err[UPPER].mean()),
-        "lower_body_pos": jnp.exp(-10.0 * pos_err[LOWER].mean()),
-        "foot_pos": jnp.exp(-10.0 * pos_err[FEET].sum()),
-        "body_rot": jnp.exp(-10.0 * rot_err.mean()),
-        "body_lin_vel": jnp.exp(-0.2 * jnp.sum(lin_err**2)),
-        "body_ang_vel": jnp.exp(-0.02 * jnp.sum(ang_err**2)),
-        "joint_pos": jnp.exp(-0.1 * jnp.abs(robot_s.joint_pos - ref_s.joint_pos).sum()),
-        "joint_vel": jnp.exp(-1.0 * jnp.abs(robot_s.joint_vel - ref_s.joint_vel).mean()),
-        "root_lin_vel": jnp.exp(-1.0 * jnp.abs(lin_err[0]).sum()),
-        "root_ang_vel": jnp.exp(-0.1 * jnp.abs(ang_err[0]).sum()),
-        "roll_pitch": jnp.exp(-5.0 * jnp.abs(rp_err).sum()),
-        "root_height": jnp.exp(-10.0 * jnp.abs(robot_s.body_pos[0, 2] - ref_s.body_pos[0, 2])),
-        "foot_height": jnp.exp(-10.0 * jnp.abs(foot_h).sum()),
+        "upper_body_pos": pos_err[UPPER].mean(),
+        "lower_body_pos": pos_err[LOWER].mean(),
+        "foot_pos": pos_err[FEET].sum(),
+        "body_rot": rot_err.mean(),
+        "body_lin_vel": jnp.sum(lin_err**2),
+        "body_ang_vel": jnp.sum(ang_err**2),
+        "joint_pos": jnp.abs(robot_s.joint_pos - ref_s.joint_pos).sum(),
+        "joint_vel": jnp.abs(robot_s.joint_vel - ref_s.joint_vel).mean(),
+        "root_lin_vel": jnp.abs(lin_err[0]).sum(),
+        "root_ang_vel": jnp.abs(ang_err[0]).sum(),
+        "roll_pitch": jnp.abs(rp_err).sum(),
+        "root_height": jnp.abs(robot_s.body_pos[0, 2] - ref_s.body_pos[0, 2]),
+        "foot_height": jnp.abs(foot_h).sum(),
     }
+
+
+def tracking_terms(robot_s: BodyState, ref_s: BodyState, scales: RewardScales | None = None) -> dict:
+    """The 13 tracking terms, each in (0, 1], 1 at the reference."""
+    scales = RewardScales() if scales is None else scales
+    return {k: jnp.exp(-getattr(scales, k) * e) for k, e in tracking_errors(robot_s, ref_s).items()}
 
 
 def soft_limits():

@@ -11,7 +11,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from telegate_jax import robot
-from telegate_jax.envs.rewards import BodyState, _pos_error
+from telegate_jax.envs.frames import BodyState, pos_errors
 
 TRACKED = jnp.asarray(robot.TRACKED_BODIES)
 SHOULDERS = jnp.asarray(robot.SHOULDERS)
@@ -19,7 +19,7 @@ SHOULDERS = jnp.asarray(robot.SHOULDERS)
 
 def failure(robot_s: BodyState, ref_s: BodyState, qpos, qvel, body_threshold=0.5,
             shoulder_threshold=0.3) -> dict:
-    body = jnp.any(_pos_error(robot_s, ref_s)[TRACKED] > body_threshold)
+    body = jnp.any(pos_errors(robot_s, ref_s)[TRACKED] > body_threshold)
     shoulder_err = jnp.abs(robot_s.body_pos[SHOULDERS, 2] - ref_s.body_pos[SHOULDERS, 2])
     shoulder = jnp.any(shoulder_err > shoulder_threshold)
     nan = ~(jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel)))

@@ -34,14 +34,16 @@ from flax import struct
 
 from telegate_jax import robot
 from telegate_jax.envs import curriculum, observations, quat, randomization, rewards, terminations
+from telegate_jax.envs.frames import BodyState, pos_errors, reference_state
 from telegate_jax.envs.mjx_import import mjx
 from telegate_jax.envs.observations import NoiseScales, Observation
 from telegate_jax.envs.randomization import DomainParams, RandomizationRanges
-from telegate_jax.envs.rewards import BodyState, RewardWeights
+from telegate_jax.envs.rewards import RewardScales, RewardWeights
 from telegate_jax.motion.library import MotionLibrary, future_indices, history_indices
 
 PROFILES = {"default": (0.002, 10), "fast": (0.005, 4)}  # (physics dt, substeps) per 0.02 s
-CONTROL_DT = 0.02
+START_FRAMES = ("first", "uniform")
+CONTROL_DT = robot.CONTROL_DT
 CRITIC_DIM = (observations.PROPRIO_DIM + observations.REF_DIM
               + observations.NUM_FUTURE * observations.REF_DIM + 3 * robot.NUM_BODIES + 2
               + randomization.DOMAIN_DIM)
@@ -61,8 +63,17 @@ def default_config() -> ml_collections.ConfigDict:
     c.curriculum_beta = 19.0
     c.curriculum_ema = 0.1
     c.auto_reset = True          # False: finished envs keep their final state (evaluation)
+    # where a training episode starts in its curriculum-sampled segment: "first" its first
+    # frame (the paper), "uniform" a uniformly drawn frame leaving at least
+    # `start_min_remaining` frames (reference state initialisation: every phase of a
+    # segment is practised from the first update, not only its opening seconds).
+    # Evaluation always starts at the first frame.
+    c.start_frame = "first"
+    c.start_min_remaining = 50
     c.reward_weights = ml_collections.ConfigDict(
         {k: getattr(RewardWeights(), k) for k in RewardWeights.__dataclass_fields__})
+    c.reward_scales = ml_collections.ConfigDict(
+        {k: getattr(RewardScales(), k) for k in RewardScales.__dataclass_fields__})
     return c
 
 
@@ -70,6 +81,7 @@ def default_config() -> ml_collections.ConfigDict:
 class EnvParams:
     segment_log_weights: jax.Array   # (S,) curriculum sampling, log w_i
     reward_weights: RewardWeights
+    reward_scales: RewardScales
     noise: NoiseScales
     ranges: RandomizationRanges
     noise_scale: jax.Array
@@ -110,6 +122,8 @@ class TrackingEnv:
         self.config = config or default_config()
         if self.config.profile not in PROFILES:
             raise ValueError(f"profile {self.config.profile!r}: expected one of {sorted(PROFILES)}")
+        if self.config.get("start_frame", "first") not in START_FRAMES:
+            raise ValueError(f"start_frame {self.config.start_frame!r}: expected one of {START_FRAMES}")
         self.physics_dt, self.substeps = PROFILES[self.config.profile]
         self.dt = CONTROL_DT
         self.max_episode_steps = int(self.config.max_episode_steps)
@@ -150,11 +164,13 @@ class TrackingEnv:
     def default_params(self, library: MotionLibrary) -> EnvParams:
         c = self.config
         w = RewardWeights(**{k: float(v) for k, v in c.reward_weights.items()})
+        scales = RewardScales(**{k: float(v) for k, v in c.get("reward_scales", {}).items()})
         cur = curriculum.init(library.num_segments)
         log_w = curriculum.log_weights(cur, jnp.asarray(library.seg_seconds, jnp.float32),
                                        c.curriculum_gamma, c.curriculum_beta)
         f = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-        return EnvParams(segment_log_weights=log_w, reward_weights=w, noise=NoiseScales(),
+        return EnvParams(segment_log_weights=log_w, reward_weights=w, reward_scales=scales,
+                         noise=NoiseScales(),
                          ranges=RandomizationRanges(), noise_scale=f(c.noise_scale),
                          randomize_scale=f(c.randomize_scale), push_scale=f(float(c.pushes)),
                          alpha=f(c.alpha), body_threshold=f(c.body_threshold),
@@ -191,8 +207,11 @@ class TrackingEnv:
         k_seg, k_dom, k_q, k_push, k_obs = jax.random.split(key, 5)
         seg = (curriculum.sample(k_seg, params.segment_log_weights) if segment is None
                else jnp.asarray(segment, jnp.int32))
+        seg_end = library.seg_start[seg] + library.seg_length[seg] - 1
         frame = library.seg_start[seg]
-        seg_end = frame + library.seg_length[seg] - 1
+        if segment is None and self.config.get("start_frame", "first") == "uniform":
+            room = jnp.maximum(library.seg_length[seg] - int(self.config.start_min_remaining), 1)
+            frame = frame + jax.random.randint(jax.random.fold_in(key, 1), (), 0, room)
         domain = randomization.sample(k_dom, params.ranges, params.randomize_scale)
         q_ref = library.joint_pos[frame]
         q = q_ref + randomization.initial_joint_offset(k_q, params.ranges, params.randomize_scale)
@@ -264,14 +283,14 @@ class TrackingEnv:
         frame = state.frame + 1
         step_count = state.step_count + 1
         robot_s = self.robot_state(data)
-        ref_s = rewards.reference_state(library, frame)
+        ref_s = reference_state(library, frame)
         fail = terminations.failure(robot_s, ref_s, data.qpos, data.qvel, params.body_threshold,
                                     params.shoulder_threshold)
         terminated = fail["body"] | fail["shoulder"] | fail["nan"]
         truncated = terminations.truncation(frame, state.segment_end, step_count,
                                             self.max_episode_steps) & ~terminated
         foot_contact = self._foot_contact(data)
-        tracking = rewards.tracking_terms(robot_s, ref_s)
+        tracking = rewards.tracking_terms(robot_s, ref_s, params.reward_scales)
         penalties = rewards.penalty_terms(
             robot_s, action=action, prev_action=state.prev_action, torque_sq=torque_sq,
             prev_joint_vel=state.prev_joint_vel, dt=self.dt, foot_contact=foot_contact,
@@ -281,7 +300,7 @@ class TrackingEnv:
         obs = self._observe(params, library, frame, data, target, foot_contact, state.domain, k_obs)
 
         done = terminated | truncated
-        body_err = rewards._pos_error(robot_s, ref_s)[terminations.TRACKED]
+        body_err = pos_errors(robot_s, ref_s)[terminations.TRACKED]
         metrics = {**{"reward/" + k: v for k, v in weighted.items()},
                    "error/body_pos": body_err.mean(),
                    "error/joint_pos": jnp.abs(robot_s.joint_pos - ref_s.joint_pos).mean(),

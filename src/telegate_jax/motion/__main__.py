@@ -114,6 +114,10 @@ def cmd_check_fk(args) -> int:
     for key in ("fps", "body_pos_w"):
         if key not in ref:
             raise MotionFormatError(args.reference, key, "missing")
+    if "joint_pos" in ref and np.asarray(ref["joint_pos"]).reshape(len(ref["joint_pos"]), -1).shape[1] \
+            != robot.NUM_JOINTS:
+        raise MotionFormatError(args.reference, "joint_pos", f"DoF count: expected {robot.NUM_JOINTS}, "
+                                                            f"got {np.shape(ref['joint_pos'])}")
     ref_fps = float(ref["fps"].reshape(-1)[0])
     clip = formats.load_clip(args.clip, fps=args.fps or ref_fps, fps_out=None)
     if abs(clip.fps - ref_fps) > 1e-6:
@@ -125,6 +129,9 @@ def cmd_check_fk(args) -> int:
                                                               f"{body_ref.shape}")
     if "body_names" in ref:
         names = [str(n) for n in ref["body_names"]]
+        missing = [n for n in robot.BODY_NAMES if n not in names]
+        if missing:
+            raise MotionFormatError(args.reference, "body_names", f"lacks {missing[:3]}")
         body_ref = body_ref[:, [names.index(n) for n in robot.BODY_NAMES]]
     T = min(len(body_ref), clip.num_frames)
     err = np.linalg.norm(clip.body_pos_w[:T] - body_ref[:T], axis=-1)  # (T, 30)

@@ -137,10 +137,17 @@ def _sidecar_fps(path: Path):
 def read_csv_arrays(path, fps=None):
     path = Path(path)
     try:
-        data = np.loadtxt(path, delimiter=",", ndmin=2)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "input contained no data": said below
+            data = np.loadtxt(path, delimiter=",", ndmin=2)
     except ValueError as exc:
-        raise MotionFormatError(path, "rows", f"not a numeric CSV ({str(exc).splitlines()[0]})") \
-            from None
+        # numpy's advice ("use `usecols` ...") is about its API, not the file
+        why = str(exc).splitlines()[0].split("; use `usecols`")[0]
+        raise MotionFormatError(path, "rows", f"not a numeric CSV ({why})") from None
+    except UnicodeDecodeError:
+        raise MotionFormatError(path, "rows", "not a text CSV (binary data)") from None
+    if data.size == 0:
+        raise MotionFormatError(path, "rows", "empty: no frames")
     if data.shape[1] != 36:
         raise MotionFormatError(path, "columns", f"expected 36 (root xyz, quat xyzw, 29 joints), "
                                                  f"got {data.shape[1]}")
@@ -207,9 +214,17 @@ def write_pickle(path, fps, root_pos, root_quat, joint_pos, *, overwrite=False):
 # ---------------------------------------------------------------- npz
 
 def _open_npz(path):
+    path = Path(path)
+    if not path.is_file():
+        raise MotionFormatError(path, "file", "not found" if not path.exists() else "not a file")
+    if path.stat().st_size == 0:
+        raise MotionFormatError(path, "npz", "empty file (0 bytes)")
+    if not zipfile.is_zipfile(path):
+        # np.load would try to unpickle it and report "pickled (object) data"
+        raise MotionFormatError(path, "npz", "not an npz archive (no zip structure)")
     try:
-        z = np.load(path, allow_pickle=False)
-        return {k: z[k] for k in z.files}
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
         raise MotionFormatError(path, "npz", f"not a readable npz archive, truncated or corrupt "
                                              f"({type(exc).__name__}: {exc})") from None
@@ -357,6 +372,8 @@ def write_csv(clip: Clip, path, *, overwrite=False):
 def read_arrays(path, fps=None):
     """(format, fps, root_pos, root_quat wxyz, joint_pos) of any supported file."""
     path = Path(path)
+    if path.is_dir():
+        raise MotionFormatError(path, "file", "a folder, not a motion file")
     if not path.is_file():
         raise MotionFormatError(path, "file", "not found")
     suffix = path.suffix.lower()
@@ -375,8 +392,8 @@ def load_clip(path, *, fps=None, fps_out=kinematics.TARGET_FPS, category=None) -
     path = Path(path)
     fmt, fps_in, root_pos, root_quat, joint_pos = read_arrays(path, fps)
     if category is None and path.suffix == ".npz":
-        z = np.load(path)
-        category = str(z["category"]) if "category" in z.files else None
+        z = _open_npz(path)
+        category = str(z["category"]) if "category" in z else None
     clip = kinematics.make_clip(path.stem, root_pos, root_quat, joint_pos, fps_in,
                                 fps_out=fps_out, category=category, source=str(path))
     clip.source_format, clip.source_fps = fmt, fps_in

@@ -10,7 +10,7 @@ Frames of all clips are concatenated; `clip_start`/`clip_length` locate each cli
 longer than a segment is one segment. Starts are spread evenly so the last segment
 ends at the clip's last frame.
 
-History and future reference frames (DESIGN.md): offsets (-20, -10, -5, -1, 0) and
+History and future reference frames (docs/design.md): offsets (-20, -10, -5, -1, 0) and
 (+5, +10, +20) frames at 50 Hz, clamped to the clip that holds the frame.
 
 Categories come, in this order, from an explicit argument, a `manifest.json` in the
@@ -28,6 +28,7 @@ import dataclasses
 import json
 import os
 import re
+import zipfile
 from pathlib import Path
 
 import jax
@@ -40,6 +41,9 @@ from telegate_jax.motion.kinematics import Clip
 
 HISTORY_OFFSETS = (-20, -10, -5, -1, 0)
 FUTURE_OFFSETS = (5, 10, 20)
+# a clip must hold the future window of its first frame (t .. t+20): shorter clips clamp
+# every future (and history) frame to a few, and train episodes of a step or two
+MIN_CLIP_FRAMES = FUTURE_OFFSETS[-1] + 1
 SEGMENT_SECONDS = 10.0
 OVERLAP_SECONDS = 1.0
 LIBRARY_VERSION = 1
@@ -184,6 +188,12 @@ def build_library(clips: list[Clip], *, fps=None, segment_seconds=SEGMENT_SECOND
             raise ValueError(f"{c.name}: fps {c.fps} differs from the library's {fps}; resample first")
         if c.category not in robot.CATEGORIES:
             raise ValueError(f"{c.name}: category {c.category!r} is not one of {robot.CATEGORIES}")
+        if c.num_frames < MIN_CLIP_FRAMES:
+            raise MotionFormatError(
+                getattr(c, "source", None) or c.name, "frames",
+                f"{c.num_frames} frames at {fps:g} Hz ({c.num_frames / fps:.2f} s); a clip needs at "
+                f"least {MIN_CLIP_FRAMES} (its first frame and the future window, +{FUTURE_OFFSETS[-1]} "
+                f"frames)")
     lengths = np.array([c.num_frames for c in clips], np.int32)
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int32)
     cats = np.array([robot.category_index(c.category) for c in clips], np.int32)
@@ -242,13 +252,15 @@ def resolve_category(path: Path, clip: Clip, manifests: dict, explicit=None) -> 
 # ---------------------------------------------------------------- loading and saving
 
 def is_library_file(path) -> bool:
+    """Is `path` a saved library npz? False for anything else, readable or not (a motion
+    reader then names what is wrong with it)."""
     path = Path(path)
-    if path.suffix != ".npz" or not path.is_file():
+    if path.suffix != ".npz" or not path.is_file() or not zipfile.is_zipfile(path):
         return False
     try:
-        with np.load(path) as z:
-            return "library_version" in z.files
-    except (OSError, ValueError):
+        with zipfile.ZipFile(path) as z:
+            return "library_version.npy" in z.namelist()
+    except (OSError, zipfile.BadZipFile, EOFError, ValueError):
         return False
 
 
@@ -327,3 +339,32 @@ def default_library(*, minutes: float = 6.0, seed: int = 0, groups=None,
         save(load_motions(folder / "clips"), lib_path, overwrite=True)
     lib = load(lib_path)
     return lib.select_groups(groups) if groups else lib
+
+
+def config_library(cfg, motions=None, fps=None, warn=None, category=None) -> MotionLibrary:
+    """A run's motions: `motions` (files, folders or a library npz) or the config's
+    `motions`, else the synthetic library; limited to the config's expert groups
+    (`cfg.groups`, comma-separated; all when empty), then to its random partition if it
+    has one (`partition_parts`). Motions holding none of the groups are used whole, and
+    `warn` (a callable taking one line) is told so. `category`: the category of every
+    motion file whose category is not otherwise known (see `resolve_category`)."""
+    lib = _config_groups(cfg, motions, fps, warn, category)
+    if cfg.get("partition_parts", 0):
+        lib = lib.random_partition(cfg.partition_parts, cfg.partition_index, cfg.partition_seed)
+    return lib
+
+
+def _config_groups(cfg, motions, fps, warn, category=None):
+    groups = [g for g in cfg.groups.split(",") if g]
+    paths = motions or ([cfg.motions] if cfg.motions else None)
+    if not paths:
+        return default_library(minutes=cfg.synth_minutes, seed=cfg.synth_seed, groups=groups)
+    lib = load_motions(paths, fps=fps, category=category)
+    present = {robot.EXPERT_GROUPS[g] for g in set(lib.clip_group.tolist())}
+    wanted = [g for g in groups if g in present]
+    if groups and not wanted:
+        if warn is not None:
+            warn(f"note: the motions hold groups {sorted(present)}, none of {groups}; "
+                 "training on all of them")
+        return lib
+    return lib.select_groups(wanted) if groups else lib

@@ -8,14 +8,24 @@ it, so a restored run continues bit for bit.
 
 Checkpoints live in `RUN/checkpoints/<update>/`; only finite states are ever saved, so a
 run that diverges keeps its last good checkpoint.
+
+A portable checkpoint (`save_portable`, `RUN/portable/`) is the slim part that moves a
+run to another machine: everything but the env states (which are most of a 32768-env
+checkpoint), in npz shards of at most 15 MiB. `train --init_from DIR` continues from it
+with fresh envs.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
+import shutil
+import sys
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import orbax.checkpoint as ocp
 from flax import struct
 
@@ -45,11 +55,54 @@ def expand(ts: TrainState, template_data) -> TrainState:
     return ts.replace(env_state=ts.env_state.replace(data=full))
 
 
+class CheckpointError(ValueError):
+    """No checkpoint of a run can be restored: the message names what was tried."""
+
+
+SUMS = "sums"   # RUN/checkpoints.sums/<step>.json: size and sha256 of every file of a step
+
+
+def _file_sums(step_dir: Path) -> dict:
+    out = {}
+    for f in sorted(p for p in step_dir.rglob("*") if p.is_file()):
+        h = hashlib.sha256()
+        with open(f, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+        out[str(f.relative_to(step_dir))] = [f.stat().st_size, h.hexdigest()]
+    return out
+
+
+def damage(step_dir: Path, sums_file: Path) -> str | None:
+    """What is wrong with a checkpoint folder against the sums written when it was saved
+    (None: intact, or saved without sums). Checked before orbax reads anything: a damaged
+    file makes orbax's asynchronous reads fail with dozens of tracebacks."""
+    if not sums_file.is_file():
+        return None
+    try:
+        want = json.loads(sums_file.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return f"{sums_file} unreadable"
+    for name, (size, _) in want.items():
+        f = step_dir / name
+        if not f.is_file():
+            return f"{name} missing"
+        if f.stat().st_size != size:
+            return f"{name} has {f.stat().st_size} bytes, {size} were saved"
+    have = _file_sums(step_dir)
+    for name, (_, digest) in want.items():
+        if have[name][1] != digest:
+            return f"{name} changed since it was saved (sha256)"
+    return None
+
+
 class Checkpointer:
-    def __init__(self, run_dir, max_to_keep: int = 3):
+    def __init__(self, run_dir, max_to_keep: int = 3, warn=None):
         self.directory = Path(run_dir).resolve() / "checkpoints"
+        self.sums_dir = self.directory.with_name("checkpoints." + SUMS)
         self.manager = ocp.CheckpointManager(
             self.directory, options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True))
+        self.warn = warn or (lambda line: print(line, file=sys.stderr, flush=True))
 
     def latest(self) -> int | None:
         return self.manager.latest_step()
@@ -57,21 +110,42 @@ class Checkpointer:
     def save(self, step: int, ts: TrainState) -> None:
         self.manager.save(step, args=ocp.args.StandardSave(compact(ts)), force=True)
         self.manager.wait_until_finished()
+        self.sums_dir.mkdir(exist_ok=True)
+        tmp = self.sums_dir / f".{step}.json.tmp"
+        tmp.write_text(json.dumps(_file_sums(self.directory / str(step))))
+        tmp.replace(self.sums_dir / f"{step}.json")
+        kept = {str(s) for s in self.manager.all_steps()}
+        for f in self.sums_dir.glob("*.json"):
+            if f.stem not in kept:
+                f.unlink()
 
     def restore(self, ts_like: TrainState, template_data, step: int | None = None) -> TrainState:
-        """Restore into the shapes, dtypes and shardings of `ts_like`."""
-        step = self.latest() if step is None else step
-        if step is None:
+        """Restore into the shapes, dtypes and shardings of `ts_like`: checkpoint `step`, or
+        the newest intact one (a damaged newer one is named, then skipped)."""
+        steps = sorted(self.manager.all_steps(), reverse=True) if step is None else [step]
+        if not steps:
             raise FileNotFoundError(f"{self.directory}: no checkpoint to resume from")
         abstract = jax.tree_util.tree_map(
             lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=getattr(x, "sharding", None)),
             compact(ts_like))
-        try:
-            restored = self.manager.restore(step, args=ocp.args.StandardRestore(abstract))
-        except Exception as exc:  # orbax raises many types for a damaged checkpoint
-            raise RuntimeError(f"{self.directory / str(step)}: cannot restore checkpoint "
-                               f"({type(exc).__name__}: {str(exc).splitlines()[0][:200]})") from None
-        return expand(restored, template_data)
+        tried = []
+        for s in steps:
+            where = self.directory / str(s)
+            why = damage(where, self.sums_dir / f"{s}.json")
+            if why is None:
+                try:
+                    restored = self.manager.restore(s, args=ocp.args.StandardRestore(abstract))
+                except Exception as exc:  # orbax raises many types for a damaged checkpoint
+                    why = f"cannot restore ({type(exc).__name__}: {str(exc).splitlines()[0][:200]})"
+                else:
+                    if tried:
+                        self.warn(f"resuming from {where}, the newest intact checkpoint")
+                    return expand(restored, template_data)
+            tried.append(s)
+            self.warn(f"{where}: damaged checkpoint: {why}"
+                      + ("; trying the previous one" if s != steps[-1] else ""))
+        raise CheckpointError(f"{self.directory}: no intact checkpoint to resume from "
+                              f"(tried {', '.join(map(str, tried))})")
 
     def close(self):
         self.manager.close()
@@ -89,11 +163,127 @@ def load_tree(run_dir, step: int | None = None):
         step = manager.latest_step() if step is None else step
         if step is None:
             raise FileNotFoundError(f"{directory}: holds no checkpoint")
+        why = damage(directory / str(step), directory.with_name("checkpoints." + SUMS) / f"{step}.json")
+        if why is not None:
+            raise CheckpointError(f"{directory / str(step)}: damaged checkpoint: {why}")
         try:
             tree = manager.restore(step, args=ocp.args.StandardRestore())
         except Exception as exc:  # orbax raises many types for a damaged checkpoint
-            raise RuntimeError(f"{directory / str(step)}: cannot read checkpoint "
-                               f"({type(exc).__name__}: {str(exc).splitlines()[0][:200]})") from None
+            raise CheckpointError(f"{directory / str(step)}: cannot read checkpoint "
+                                  f"({type(exc).__name__}: {str(exc).splitlines()[0][:200]})") from None
     finally:
         manager.close()
     return step, tree
+
+
+# ---------------------------------------------------------------- portable continuation
+
+PORTABLE_VERSION = 1
+PORTABLE_FIELDS = ("params", "opt_state", "normalizer", "curriculum", "key", "update")
+PORTABLE_SHARD_BYTES = 15 * 2**20
+PORTABLE_MANIFEST = "manifest.json"
+
+
+class PortableCheckpointError(ValueError):
+    """A portable checkpoint that cannot be read or does not fit the run: the message
+    names the file and the field."""
+
+
+def _portable_leaves(ts: TrainState):
+    tree = {f: getattr(ts, f) for f in PORTABLE_FIELDS}
+    flat, treedef = jax.tree_util.tree_flatten_with_path(tree)
+    return [jax.tree_util.keystr(path) for path, _ in flat], [x for _, x in flat], treedef
+
+
+def save_portable(directory, ts: TrainState, meta: dict | None = None) -> list[Path]:
+    """Write what continues a run on another machine -- parameters, optimiser state,
+    observation normaliser, curriculum, trainer key and update counter; no env state --
+    as uncompressed npz shards of at most 15 MiB each plus `manifest.json` (names,
+    shapes, dtypes, `meta`). Replaces `directory` atomically; returns the files."""
+    directory = Path(directory)
+    names, leaves, _ = _portable_leaves(ts)
+    arrays = [np.asarray(x) for x in jax.device_get(leaves)]
+    shards, sizes = [[]], [0]
+    for i, a in enumerate(arrays):
+        if a.nbytes > PORTABLE_SHARD_BYTES:
+            raise PortableCheckpointError(f"{names[i]}: {a.nbytes} bytes, more than one shard holds")
+        if sizes[-1] + a.nbytes > PORTABLE_SHARD_BYTES:
+            shards.append([])
+            sizes.append(0)
+        shards[-1].append(i)
+        sizes[-1] += a.nbytes
+    tmp = directory.with_name(directory.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    entries = [None] * len(arrays)
+    for s, members in enumerate(shards):
+        fname = f"part-{s:03d}.npz"
+        np.savez(tmp / fname, **{f"a{i}": arrays[i] for i in members})
+        for i in members:
+            entries[i] = {"name": names[i], "file": fname, "key": f"a{i}",
+                          "shape": list(arrays[i].shape), "dtype": str(arrays[i].dtype)}
+    manifest = {"format": "telegate-jax portable checkpoint", "version": PORTABLE_VERSION,
+                "leaves": entries, "meta": meta or {}}
+    (tmp / PORTABLE_MANIFEST).write_text(json.dumps(manifest, indent=1))
+    old = directory.with_name(directory.name + ".old")
+    shutil.rmtree(old, ignore_errors=True)
+    if directory.exists():
+        directory.rename(old)
+    tmp.rename(directory)
+    shutil.rmtree(old, ignore_errors=True)
+    return sorted(directory.iterdir())
+
+
+def read_portable_manifest(directory) -> dict:
+    path = Path(directory) / PORTABLE_MANIFEST
+    if not path.is_file():
+        raise PortableCheckpointError(f"{path}: missing (is {directory} a portable checkpoint?)")
+    try:
+        manifest = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise PortableCheckpointError(f"{path}: not a portable checkpoint manifest ({exc})") from None
+    if manifest.get("version") != PORTABLE_VERSION or "leaves" not in manifest:
+        raise PortableCheckpointError(f"{path}: version {manifest.get('version')!r}, this package reads "
+                                      f"{PORTABLE_VERSION}")
+    return manifest
+
+
+def load_portable(directory, ts_like: TrainState) -> tuple[TrainState, dict]:
+    """(ts_like with the portable fields replaced from `directory`, its meta). Every leaf
+    must match `ts_like`'s name, shape and dtype (a run of the same config); values are
+    restored bit for bit, with `ts_like`'s shardings."""
+    directory = Path(directory)
+    manifest = read_portable_manifest(directory)
+    names, leaves, treedef = _portable_leaves(ts_like)
+    entries = {e["name"]: e for e in manifest["leaves"]}
+    if set(entries) != set(names):
+        missing, extra = sorted(set(names) - set(entries)), sorted(set(entries) - set(names))
+        raise PortableCheckpointError(
+            f"{directory / PORTABLE_MANIFEST}: does not fit this config (missing {missing[:3]}, "
+            f"unexpected {extra[:3]})")
+    opened = {}
+    out = []
+    try:
+        for name, like in zip(names, leaves, strict=True):
+            e = entries[name]
+            f = directory / e["file"]
+            if e["file"] not in opened:
+                try:
+                    opened[e["file"]] = np.load(f, allow_pickle=False)
+                except (OSError, ValueError, EOFError) as exc:
+                    raise PortableCheckpointError(f"{f}: cannot read ({exc})") from None
+            try:
+                a = opened[e["file"]][e["key"]]
+            except (KeyError, OSError, ValueError, EOFError) as exc:
+                raise PortableCheckpointError(f"{f}: field {name} unreadable ({exc})") from None
+            if tuple(a.shape) != tuple(like.shape) or str(a.dtype) != str(like.dtype):
+                raise PortableCheckpointError(
+                    f"{f}: field {name} is {a.dtype}{list(a.shape)}, this config needs "
+                    f"{like.dtype}{list(like.shape)}")
+            sharding = getattr(like, "sharding", None)
+            out.append(jax.device_put(a, sharding) if sharding is not None else jnp.asarray(a))
+    finally:
+        for z in opened.values():
+            z.close()
+    restored = jax.tree_util.tree_unflatten(treedef, out)
+    return ts_like.replace(**restored), manifest.get("meta", {})

@@ -30,6 +30,12 @@ class TrainingDiverged(RuntimeError):
     pass
 
 
+# the in-training evaluation's columns (evaluate.in_training.METRICS, plus its cost); every
+# row of a run with an evaluator has them, NaN between evaluations
+EVAL_KEYS = ("eval/sr", "eval/mpjpe_mm", "eval/mpjpe_all_mm", "eval/mpjae", "eval/survived_s",
+             "time/eval_s")
+
+
 def init_state(env, agent, cfg, env_params, library, mesh, compiled=None) -> train.TrainState:
     key = jax.random.PRNGKey(cfg.seed)
     k_env, k_pol, k_agent, k_train = jax.random.split(key, 4)
@@ -65,8 +71,30 @@ def _finite(tree) -> bool:
     return bool(jnp.all(jnp.stack(leaves)))
 
 
+def truncate_metrics(path: Path, last_update: int) -> dict | None:
+    """Drop the rows of metrics.csv past `last_update` (a run resumed from that update's
+    checkpoint logs them again); returns the last row kept, or None."""
+    if not path.is_file():
+        return None
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return None
+    header, body = rows[0], rows[1:]
+    keep = [r for r in body if r and r[0].isdigit() and int(r[0]) <= last_update]
+    if len(keep) != len(body):
+        tmp = path.with_suffix(".csv.tmp")
+        with open(tmp, "w", newline="") as f:
+            csv.writer(f).writerows([header] + keep)
+        tmp.replace(path)
+    return dict(zip(header, keep[-1], strict=False)) if keep else None
+
+
 class Logger:
-    def __init__(self, run_dir: Path, use_tensorboard=True):
+    """metrics.csv (one row per update) and TensorBoard. `purge_step`: a resumed run's
+    first env step; TensorBoard hides the events an interrupted run logged from there on."""
+
+    def __init__(self, run_dir: Path, use_tensorboard=True, purge_step: int | None = None):
         self.path = run_dir / "metrics.csv"
         self.fields = None
         self.tb = None
@@ -74,7 +102,7 @@ class Logger:
             try:
                 from tensorboardX import SummaryWriter
 
-                self.tb = SummaryWriter(str(run_dir / "tb"))
+                self.tb = SummaryWriter(str(run_dir / "tb"), purge_step=purge_step)
             except ImportError:  # optional
                 self.tb = None
 
@@ -112,34 +140,67 @@ def eta_s(update, total, update_s, wall_left_s=None):
     return eta
 
 
+def _fmt_value(v, fmt, scale=1.0, missing="-"):
+    return missing if v is None or not math.isfinite(v) else format(v * scale, fmt)
+
+
 def _progress(update, total, env_steps, rate, eta, metrics):
     bar = "#" * int(20 * update / max(total, 1))
+    sr = metrics.get("eval/sr")
+    eta_txt = "   -  " if eta is None else f"{eta / 60:6.1f}"  # None: the first update compiled
     return (f"\r[{bar:<20}] update {update}/{total}  {env_steps:>12,} steps  "
-            f"{rate:9.0f} steps/s  eta {eta / 60:6.1f} min  reward {metrics['rollout/reward']:+.3f}  "
-            f"ep len {metrics['rollout/episode_length']:6.1f}  "
-            f"body err {metrics.get('error/body_pos', float('nan')) * 100:5.1f} cm")
+            f"{rate:9.0f} steps/s  eta {eta_txt} min  "
+            f"tracking reward {_fmt_value(metrics.get('rollout/tracking_reward'), '.2f'):>5}  "
+            f"ep len {_fmt_value(metrics.get('rollout/episode_length'), '.1f'):>5}  "
+            f"body err {_fmt_value(metrics.get('error/body_pos'), '.1f', 100.0):>4} cm"
+            + (f"  SR {_fmt_value(sr, '.0f', 100.0)} %" if sr is not None and math.isfinite(sr) else ""))
 
 
-def run(cfg, env, agent, library, run_dir, *, resume=False, mesh=None, quiet=False,
-        compiled: dict | None = None):
+def _check_fresh(run_dir: Path, checkpointer):
+    if checkpointer.latest() is not None:
+        raise FileExistsError(f"{run_dir}: holds checkpoints; pass --resume or another --run_dir")
+
+
+def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh=None, quiet=False,
+        compiled: dict | None = None, evaluator=None, started_at: float | None = None):
     """Train for `cfg.num_updates` updates (counting any resumed ones).
+
+    resume: continue the run folder's latest checkpoint exactly (metrics.csv rows past it
+    are dropped). init_from: a portable checkpoint folder (`checkpoint.save_portable`) to
+    continue from with fresh envs, in a new run folder. evaluator: a callable
+    `(params, normalizer) -> metrics` (`evaluate.in_training.TrainingEvaluator`) run every
+    `cfg.eval_every` updates and after the last one. started_at: `time.time()` of the
+    process start, for the `time/wall_min` column (minutes since the process started,
+    added to a resumed or continued run's earlier minutes).
 
     Returns (summary dict, final TrainState). `compiled`, a dict the caller keeps, lets
     several runs with the same env, agent, config and mesh share one compiled update."""
+    started_at = time.time() if started_at is None else started_at
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    if resume and init_from:
+        raise ValueError("pass --resume or --init_from, not both")
     mesh = mesh or train.make_mesh()
     env_params = env.default_params(library)
     dlib = library.to_device()
     ts = init_state(env, agent, cfg, env_params, dlib, mesh, compiled)
     checkpointer = ckpt.Checkpointer(run_dir, cfg.get("keep_checkpoints", 3))
+    steps_per_update = cfg.num_envs * cfg.unroll_length
+    wall_offset_min = 0.0
     if resume:
         ts = train.shard_state(checkpointer.restore(ts, env.template), mesh)
-    elif checkpointer.latest() is not None:
-        raise FileExistsError(f"{run_dir}: holds checkpoints; pass --resume or another --run-dir")
+        last = truncate_metrics(run_dir / "metrics.csv", int(ts.update))
+        if last and last.get("time/wall_min") not in (None, ""):
+            wall_offset_min = float(last["time/wall_min"])
+    else:
+        _check_fresh(run_dir, checkpointer)
+        if init_from:
+            ts, meta = ckpt.load_portable(init_from, ts)
+            wall_offset_min = float(meta.get("wall_min", 0.0))
     (run_dir / "config.json").write_text(cfg.to_json_best_effort(indent=2))
     shape_cfg = cfg.copy_and_resolve_references()
-    for field in ("num_updates", "checkpoint_every", "keep_checkpoints", "tensorboard", "name"):
+    for field in ("num_updates", "checkpoint_every", "keep_checkpoints", "tensorboard", "name",
+                  "eval_every", "eval_seeds", "eval_segments_per_category", "max_wall_minutes"):
         if field in shape_cfg:
             shape_cfg[field] = None  # host-side settings: no effect on the compiled update
     key = (id(env), id(agent), tuple(d.id for d in mesh.devices.flat),
@@ -150,16 +211,31 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, mesh=None, quiet=Fal
         update_fn = train.compile_update(env, agent, cfg, train.make_optimizer(cfg), mesh, ts)
         if compiled is not None:
             compiled[key] = update_fn
-    logger = Logger(run_dir, cfg.get("tensorboard", True))
-    steps_per_update = cfg.num_envs * cfg.unroll_length
+    eval_every = int(cfg.get("eval_every", 0)) if evaluator is not None else 0
+    if eval_every:
+        evaluator.start(ts.params, ts.normalizer)
+    start_update = int(ts.update)
+    logger = Logger(run_dir, cfg.get("tensorboard", True),
+                    purge_step=start_update * steps_per_update + 1 if start_update else None)
     stop = {"flag": False}
     previous = signal.signal(signal.SIGINT, lambda *_: stop.__setitem__("flag", True))
-    start_update = int(ts.update)
     t_start = time.monotonic()
     last_saved = start_update
     compile_s = None
     steady_s = 0.0
+    eval_s = 0.0
     metrics = {}
+    last_eval = {}
+
+    def wall_min():
+        return wall_offset_min + (time.time() - started_at) / 60.0
+
+    def save(u):
+        checkpointer.save(u, ts)
+        ckpt.save_portable(run_dir / "portable", ts, {
+            "update": u, "env_steps": u * steps_per_update, "wall_min": wall_min(),
+            "config": cfg.get("name", ""), "recipe": cfg.get("recipe", "")})
+
     try:
         wall_limit = 60.0 * cfg.get("max_wall_minutes", 0.0)
         while int(ts.update) < cfg.num_updates and not stop["flag"]:
@@ -180,24 +256,37 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, mesh=None, quiet=Fal
             metrics = {"update": u, "env_steps": u * steps_per_update,
                        "time/update_s": dt, "time/steps_per_s": steps_per_update / dt,
                        **{k: float(v) for k, v in m.items()}}
+            if eval_every:
+                last = (u >= cfg.num_updates or stop["flag"]
+                        or (wall_limit and time.monotonic() - t_start > wall_limit))
+                row_eval = {k: float("nan") for k in EVAL_KEYS}
+                if u % eval_every == 0 or last:
+                    t_eval = time.monotonic()
+                    last_eval = evaluator(ts.params, ts.normalizer)
+                    row_eval.update(last_eval)
+                    row_eval["time/eval_s"] = time.monotonic() - t_eval
+                    eval_s += row_eval["time/eval_s"]
+                metrics.update(row_eval)
+            metrics["time/wall_min"] = wall_min()
             logger.write(metrics)
             if not quiet:
                 if u - start_update > 1:  # the first update's time is mostly its compile
                     steady_s += dt
-                per_update = steady_s / (u - start_update - 1) if u - start_update > 1 else dt
                 wall_left = wall_limit - (time.monotonic() - t_start) if wall_limit else None
+                eta = (eta_s(u, cfg.num_updates, steady_s / (u - start_update - 1), wall_left)
+                       if u - start_update > 1 else None)
                 sys.stderr.write(_progress(u, cfg.num_updates, u * steps_per_update,
-                                           steps_per_update / dt,
-                                           eta_s(u, cfg.num_updates, per_update, wall_left),
-                                           metrics))
+                                           steps_per_update / dt, eta, {**metrics, **last_eval}))
                 sys.stderr.flush()
             if cfg.checkpoint_every and u % cfg.checkpoint_every == 0:
-                checkpointer.save(u, ts)
+                save(u)
                 last_saved = u
         if int(ts.update) != last_saved:
-            checkpointer.save(int(ts.update), ts)
+            save(int(ts.update))
     finally:
         signal.signal(signal.SIGINT, previous)
+        if eval_every:
+            evaluator.close()
         logger.close()
         checkpointer.close()
         if not quiet:
@@ -209,8 +298,18 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, mesh=None, quiet=Fal
     summary = {"updates": int(ts.update), "peak_device_bytes": peak,
                "env_steps": int(ts.update) * steps_per_update,
                "interrupted": stop["flag"], "first_update_s": compile_s,
-               "wall_s": time.monotonic() - t_start, "run_dir": str(run_dir),
+               "wall_s": time.monotonic() - t_start, "wall_min": wall_min(), "eval_s": eval_s,
+               "run_dir": str(run_dir),
                "checkpoint": str(checkpointer.directory / str(int(ts.update))),
-               "final": {k: v for k, v in metrics.items()}}
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+               "portable": str(run_dir / "portable"),
+               "final": {k: v for k, v in metrics.items()}, "eval": last_eval}
+    (run_dir / "summary.json").write_text(json.dumps(_json_safe(summary), indent=2))
     return summary, ts
+
+
+def _json_safe(x):
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x

@@ -42,6 +42,7 @@ from telegate_jax.ppo import losses
 _tree_norm = getattr(getattr(optax, "tree", None), "norm", None) or optax.global_norm
 
 AXIS = "data"
+LR_SCHEDULES = ("constant", "adaptive_kl")
 
 
 @struct.dataclass
@@ -72,7 +73,30 @@ class Transition:
 
 
 def make_optimizer(cfg):
-    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.learning_rate))
+    """Adam after global-norm clipping; the learning rate lives in the optimiser state
+    (`optax.inject_hyperparams`) so the adaptive-KL schedule can change it per step."""
+    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm),
+                       optax.inject_hyperparams(optax.adam)(learning_rate=cfg.learning_rate))
+
+
+def learning_rate(opt_state):
+    return opt_state[1].hyperparams["learning_rate"]
+
+
+def with_learning_rate(opt_state, lr):
+    inner = opt_state[1]
+    return (opt_state[0], inner._replace(hyperparams={**inner.hyperparams, "learning_rate": lr}),
+            *opt_state[2:])
+
+
+def adapt_learning_rate(lr, kl, cfg):
+    """The adaptive-KL schedule (as rsl_rl's PPO): after each minibatch's forward pass,
+    divide the rate by 1.5 when the KL between the rollout policy and the current one
+    exceeds 2 x `desired_kl`, multiply it by 1.5 when the KL is below half of it (and
+    positive: the first minibatch of an update has KL 0), within [lr_min, lr_max]."""
+    target = cfg.get("desired_kl", 0.01)
+    lr = jnp.where(kl > 2.0 * target, lr / 1.5, jnp.where((kl < 0.5 * target) & (kl > 0.0), lr * 1.5, lr))
+    return jnp.clip(lr, cfg.get("lr_min", 1e-5), cfg.get("lr_max", 1e-2))
 
 
 def _split_per_env(keys):
@@ -118,8 +142,7 @@ def rollout(env, agent, params, norm, env_params, library, env_state, policy_key
 def trainable(agent, params):
     """The parameters the optimiser owns: all but the agent's `frozen_keys` (e.g. the
     gate's stacked experts, which get no gradient, no optimiser state and no update)."""
-    frozen = getattr(agent, "frozen_keys", ())
-    return {k: v for k, v in params.items() if k not in frozen}
+    return {k: v for k, v in params.items() if k not in agent.frozen_keys}
 
 
 def _loss(agent, cfg, axis_name, params, norm, batch):
@@ -138,6 +161,10 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
     """The per-device update; wrap with `shard_map` (see `Trainer`)."""
     T, M = cfg.unroll_length, cfg.num_minibatches
     nets = lambda: net_precision(cfg)  # noqa: E731
+    schedule = cfg.get("lr_schedule", "constant")
+    if schedule not in LR_SCHEDULES:
+        raise ValueError(f"lr_schedule {schedule!r}: expected one of {LR_SCHEDULES}")
+    adaptive = schedule == "adaptive_kl"
 
     def loss(train_p, frozen, norm, batch):
         with nets():
@@ -151,6 +178,10 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
         frozen = {k: v for k, v in params.items() if k not in train_p}
         (_, metrics), grads = loss_and_grad(train_p, frozen, batch["norm"], batch["data"])
         grads = jax.lax.pmean(grads, axis_name)
+        if adaptive:
+            kl = jax.lax.pmean(metrics["ppo/approx_kl"], axis_name)
+            opt_state = with_learning_rate(opt_state, adapt_learning_rate(learning_rate(opt_state), kl, cfg))
+        metrics["opt/learning_rate"] = learning_rate(opt_state)
         updates, opt_state = optimizer.update(grads, opt_state, train_p)
         params = {**frozen, **optax.apply_updates(train_p, updates)}
         metrics["opt/grad_norm"] = _tree_norm(grads)
@@ -159,7 +190,7 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
     def update(ts: TrainState, env_params, library):
         env_params = env_params.replace(segment_log_weights=curriculum.log_weights(
             ts.curriculum, jnp.asarray(library.seg_length, jnp.float32) / library.fps,
-            cfg.curriculum_gamma, cfg.curriculum_beta))
+            cfg.env.curriculum_gamma, cfg.env.curriculum_beta))
         env_state, policy_keys, traj = rollout(env, agent, ts.params, ts.normalizer, env_params,
                                                library, ts.env_state, ts.policy_keys, T, nets)
         adv, returns = losses.compute_gae(traj.reward, traj.value, traj.bootstrap,
@@ -184,11 +215,10 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
         normalizer = agent.update_normalizer(ts.normalizer, traj.obs, axis_name)
         ended = traj.terminated | traj.truncated
         cur = curriculum.update(ts.curriculum, traj.segment, ended, traj.terminated,
-                                cfg.curriculum_ema, axis_name)
+                                cfg.env.curriculum_ema, axis_name)
         metrics = {k: v.mean() for k, v in sgd_metrics.items()}
         metrics.update(_rollout_metrics(traj, cur, axis_name))
-        if hasattr(agent, "rollout_metrics"):  # e.g. the gate's expert choices
-            metrics.update(agent.rollout_metrics(traj, axis_name, env.dt))
+        metrics.update(agent.rollout_metrics(traj, axis_name, env.dt))  # e.g. the gate's choices
         metrics = jax.lax.pmean(metrics, axis_name)
         ts = TrainState(params=params, opt_state=opt_state, normalizer=normalizer, curriculum=cur,
                         env_state=env_state, policy_keys=policy_keys, key=key, update=ts.update + 1)

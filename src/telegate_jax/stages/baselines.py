@@ -40,13 +40,13 @@ class DaggerAgent(expert_lib.ExpertAgent):
 
     def init(self, key, obs: Observation):
         params = super().init(key, obs)
-        params["teacher"] = self.teacher._load_frozen()
+        params["teacher"] = self.teacher.load_frozen()
         return params
 
     def teacher_distribution(self, params, obs: Observation):
         actions = self.teacher.expert_actions({"experts": params["teacher"]}, obs)
         k = self.teacher.expert_of_group[obs.group]
-        mean = self.teacher._select(k, actions)
+        mean = self.teacher.select(k, actions)
         log_std = params["teacher"]["actor"]["params"]["log_std"][k]
         return mean, jax.lax.stop_gradient(log_std)
 
@@ -63,6 +63,8 @@ class DaggerAgent(expert_lib.ExpertAgent):
 
 
 class MoEAgent(expert_lib.ExpertAgent):
+    """K actor heads mixed by a learned router: one policy to the evaluation (not gated)."""
+
     def __init__(self, num_experts=4, **kw):
         super().__init__(**kw)
         self.actor = MoEActor(num_experts=num_experts, alpha=kw.get("alpha", 1.0),

@@ -18,15 +18,24 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 
 from telegate_jax.envs.observations import Observation
+from telegate_jax.envs.tracking import default_config as env_config
 from telegate_jax.nets import vae as vae_lib
 from telegate_jax.nets.policy import Actor, Critic
 from telegate_jax.ppo import losses
 from telegate_jax.ppo import normalizer as norm_lib
+from telegate_jax.stages import recipes
 
 
 class ExpertAgent:
+    """A single tracking policy with its prior (`stages.agent.Agent`)."""
+
+    frozen_keys = ()
+    num_experts = 1
+    gated = False
+
     def __init__(self, *, alpha=1.0, init_std=0.3, use_vae=True, recon_weight=0.5,
                  kl_weight=5e-4, action_dim=29):
         self.actor = Actor(action_dim=action_dim, alpha=alpha, init_std=init_std)
@@ -118,13 +127,16 @@ class ExpertAgent:
     def value(self, params, norm, critic_obs):
         return self.critic.apply(params["critic"], norm_lib.normalize(norm["critic"], critic_obs))
 
+    def choice(self, params, norm, obs: Observation):
+        return jnp.zeros(obs.proprio.shape[:-1], jnp.int32)
 
-def expert_config(groups=("walk_run",), name="expert"):
-    """Stage-II training config with the paper's hyperparameters (appendix A)."""
-    import ml_collections
+    def rollout_metrics(self, traj, axis_name, dt) -> dict:
+        return {}
 
-    from telegate_jax.envs.tracking import default_config as env_config
 
+def expert_config(groups=("walk_run",), name="expert", recipe=recipes.DEFAULT):
+    """Stage-II training config: the paper's hyperparameters (appendix A), then the
+    training recipe's settings (`stages.recipes`: `fast` by default, `paper` exactly)."""
     c = ml_collections.ConfigDict()
     c.name = name
     c.stage = "expert"
@@ -140,6 +152,10 @@ def expert_config(groups=("walk_run",), name="expert"):
     c.update_epochs = 4
     c.num_minibatches = 32
     c.max_grad_norm = 1.0
+    c.lr_schedule = "constant"           # or "adaptive_kl" (ppo.train.adapt_learning_rate)
+    c.desired_kl = 0.01
+    c.lr_min = 1e-5
+    c.lr_max = 1e-2
     c.net_precision = ""                 # networks' GPU matmul precision; see ppo.train.net_precision
     c.entropy_coef = 0.01
     c.value_coef = 0.5
@@ -147,9 +163,6 @@ def expert_config(groups=("walk_run",), name="expert"):
     c.recon_weight = 0.5
     c.kl_weight = 5e-4
     c.init_std = 0.3
-    c.curriculum_gamma = 0.6
-    c.curriculum_beta = 19.0
-    c.curriculum_ema = 0.1
     c.checkpoint_every = 50
     c.max_wall_minutes = 0.0             # > 0: stop (and checkpoint) after this much training
     c.keep_checkpoints = 3
@@ -158,7 +171,14 @@ def expert_config(groups=("walk_run",), name="expert"):
     c.synth_minutes = 6.0
     c.synth_seed = 0
     c.env = env_config()
-    return c
+    # success rate during training (evaluate.in_training): every eval_every updates, the
+    # evaluation protocol on eval_segments_per_category segments per category (0: all) x
+    # eval_seeds seeds; 0 turns it off
+    c.eval_every = 25
+    c.eval_seeds = 2
+    c.eval_segments_per_category = 0
+    c.recipe = recipe
+    return recipes.apply(c, recipe)
 
 
 def make_agent(cfg) -> ExpertAgent:

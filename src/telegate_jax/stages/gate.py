@@ -28,6 +28,8 @@ Modes (the Table-3 variants share this class):
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import ml_collections
@@ -39,8 +41,7 @@ from telegate_jax.nets.policy import Critic
 from telegate_jax.ppo import losses
 from telegate_jax.ppo import normalizer as norm_lib
 from telegate_jax.stages import expert as expert_lib
-
-MODES = ("top1", "top2", "oracle")
+from telegate_jax.stages import run_files
 
 
 def expert_dirs(cfg) -> list[str]:
@@ -56,33 +57,132 @@ def stack_trees(trees):
 
 def load_experts(dirs):
     """(stacked frozen tree, expert config of the first run, group index per expert)."""
-    from telegate_jax.stages.runs import load_run
-
-    loaded = [load_run(d) for d in dirs]
-    for r in loaded:
-        if r.cfg.get("stage", "expert") != "expert":
-            raise ValueError(f"{r.run_dir}: a {r.cfg.stage!r} run, not an expert")
-        if r.cfg.use_vae != loaded[0].cfg.use_vae:
-            raise ValueError(f"{r.run_dir}: use_vae differs from {loaded[0].run_dir}; "
-                             "experts must share one architecture")
+    loaded = []
+    for d in dirs:
+        cfg = run_files.load_config(d)
+        if cfg.get("stage", "expert") != "expert":
+            raise ValueError(f"{d}: a {cfg.stage!r} run, not an expert")
+        if loaded and cfg.use_vae != loaded[0][0].use_vae:
+            raise ValueError(f"{d}: use_vae differs from {dirs[0]}; experts must share one architecture")
+        _, params, normalizer = run_files.load_trees(d)
+        loaded.append((cfg, params, normalizer))
     frozen = stack_trees([
-        {"actor": r.params["actor"], **({"vae": r.params["vae"]} if r.cfg.use_vae else {}),
-         "norm": {"proprio": r.normalizer["proprio"], "ref": r.normalizer["ref"]}}
-        for r in loaded])
-    groups = [robot.group_index(str(r.cfg.groups).split(",")[0]) for r in loaded]
-    return frozen, loaded[0].cfg, groups
+        {"actor": params["actor"], **({"vae": params["vae"]} if cfg.use_vae else {}),
+         "norm": {"proprio": normalizer["proprio"], "ref": normalizer["ref"]}}
+        for cfg, params, normalizer in loaded])
+    groups = [robot.group_index(str(cfg.groups).split(",")[0]) for cfg, _, _ in loaded]
+    return frozen, loaded[0][0], groups
+
+
+class Top1:
+    """The paper's gate: sample the expert from the categorical, deploy its argmax."""
+
+    def extra_params(self, agent):
+        return {}
+
+    def choice(self, agent, params, norm, obs):
+        return jnp.argmax(agent.logits(params, norm, obs), axis=-1).astype(jnp.int32)
+
+    def deterministic(self, agent, params, norm, obs, actions):
+        return agent.select(self.choice(agent, params, norm, obs), actions)
+
+    def sample(self, agent, params, norm, obs, actions, key):
+        logits = agent.logits(params, norm, obs)
+        choice = jax.random.categorical(key, logits).astype(jnp.int32)
+        logp = jax.nn.log_softmax(logits)[choice]
+        return agent.select(choice, actions), {"choice": choice}, logp
+
+    def evaluate(self, agent, params, norm, obs, extras, action):
+        logp_all = jax.nn.log_softmax(agent.logits(params, norm, obs))
+        logp = jnp.take_along_axis(logp_all, extras["choice"][..., None], -1)[..., 0]
+        entropy = -jnp.sum(jnp.exp(logp_all) * logp_all, -1)
+        return logp, entropy, jnp.zeros(()), {}
+
+
+class Top2:
+    """Softmax fusion of the two best experts' actions; PPO over a Gaussian around the
+    fused action (learned log std), the K expert actions stored with the transition."""
+
+    def extra_params(self, agent):
+        return {"log_std": jnp.full((robot.NUM_JOINTS,), agent.log_init_std)}
+
+    @staticmethod
+    def weights(logits, num_experts):
+        """Softmax over the two highest logits, zero elsewhere: (..., K), sums to 1."""
+        top = jax.lax.top_k(logits, 2)[1]
+        mask = jax.nn.one_hot(top, num_experts).sum(-2) > 0
+        return jax.nn.softmax(jnp.where(mask, logits, -jnp.inf), axis=-1)
+
+    def choice(self, agent, params, norm, obs):
+        return jnp.argmax(agent.logits(params, norm, obs), axis=-1).astype(jnp.int32)
+
+    def _mean(self, agent, params, norm, obs, actions):
+        logits = agent.logits(params, norm, obs)
+        return fuse(self.weights(logits, agent.num_experts), actions), logits
+
+    def deterministic(self, agent, params, norm, obs, actions):
+        return self._mean(agent, params, norm, obs, actions)[0]
+
+    def sample(self, agent, params, norm, obs, actions, key):
+        mean, logits = self._mean(agent, params, norm, obs, actions)
+        log_std = jnp.broadcast_to(params["log_std"], mean.shape)
+        action = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+        choice = jnp.argmax(logits, axis=-1).astype(jnp.int32)
+        return (action, {"choice": choice, "expert_actions": actions},
+                losses.gaussian_log_prob(action, mean, log_std))
+
+    def evaluate(self, agent, params, norm, obs, extras, action):
+        mean, _ = self._mean(agent, params, norm, obs, extras["expert_actions"])
+        log_std = jnp.broadcast_to(params["log_std"], mean.shape)
+        return (losses.gaussian_log_prob(action, mean, log_std), losses.gaussian_entropy(log_std),
+                jnp.zeros(()), {})
+
+
+class Oracle:
+    """The segment's ground-truth group picks the expert: nothing to learn but the critic."""
+
+    def extra_params(self, agent):
+        return {}
+
+    def choice(self, agent, params, norm, obs):
+        return agent.expert_of_group[obs.group]
+
+    def deterministic(self, agent, params, norm, obs, actions):
+        return agent.select(self.choice(agent, params, norm, obs), actions)
+
+    def sample(self, agent, params, norm, obs, actions, key):
+        choice = self.choice(agent, params, norm, obs)
+        return agent.select(choice, actions), {"choice": choice}, jnp.zeros(())
+
+    def evaluate(self, agent, params, norm, obs, extras, action):
+        zero = jnp.zeros(obs.proprio.shape[:-1])
+        return zero, zero, jnp.zeros(()), {}
+
+
+MODES = {"top1": Top1(), "top2": Top2(), "oracle": Oracle()}
+
+
+def fuse(weights, actions):
+    """sum_k w_k a_k: (..., K) weights, (..., K, 29) actions."""
+    return jnp.einsum("...k,...kj->...j", weights, actions)
 
 
 class GateAgent:
+    """The gate over K frozen experts (`stages.agent.Agent`); what the mode changes lives in
+    one object of `MODES`."""
+
     frozen_keys = ("experts",)
+    gated = True
+    use_vae = False      # the gate predicts nothing; its experts keep their priors
 
     def __init__(self, num_experts, expert: expert_lib.ExpertAgent, *, mode="top1",
                  expert_groups=None, load_frozen=None, init_std=0.1):
         if mode not in MODES:
-            raise ValueError(f"gate mode {mode!r}: expected one of {MODES}")
+            raise ValueError(f"gate mode {mode!r}: expected one of {tuple(MODES)}")
         self.num_experts = num_experts
         self.expert = expert
         self.mode = mode
+        self.policy = MODES[mode]
         self.gate = Gate(num_experts)
         self.critic = Critic()
         # group index -> expert index, for the oracle (-1: no expert of that group: use 0)
@@ -94,16 +194,18 @@ class GateAgent:
 
     # ------------------------------------------------------------ setup
 
-    def init(self, key, obs: Observation):
+    def load_frozen(self):
+        """The stacked frozen experts' parameters (from the expert runs)."""
         if self._load_frozen is None:
             raise ValueError("this gate agent was built without expert runs (cfg.experts)")
-        frozen = self._load_frozen()
+        return self._load_frozen()
+
+    def init(self, key, obs: Observation):
+        frozen = self.load_frozen()
         k1, k2 = jax.random.split(key)
-        params = {"gate": self.gate.init(k1, obs.proprio, obs.ref),
-                  "critic": self.critic.init(k2, obs.critic), "experts": frozen}
-        if self.mode == "top2":
-            params["log_std"] = jnp.full((robot.NUM_JOINTS,), self.log_init_std)
-        return params
+        return {"gate": self.gate.init(k1, obs.proprio, obs.ref),
+                "critic": self.critic.init(k2, obs.critic), "experts": frozen,
+                **self.policy.extra_params(self)}
 
     init_normalizer = staticmethod(expert_lib.ExpertAgent.init_normalizer)
     update_normalizer = staticmethod(expert_lib.ExpertAgent.update_normalizer)
@@ -125,61 +227,22 @@ class GateAgent:
         r = norm_lib.normalize(norm["ref"], obs.ref)
         return self.gate.apply(params["gate"], p, r)
 
+    def select(self, choice, actions):
+        """The chosen expert's action by a one-hot contraction: (...,), (..., K, 29)."""
+        return fuse(jax.nn.one_hot(choice, self.num_experts, dtype=actions.dtype), actions)
+
     def choice(self, params, norm, obs: Observation):
         """The expert in use: argmax of the gate (oracle: the labelled group's expert)."""
-        if self.mode == "oracle":
-            return self.expert_of_group[obs.group]
-        return jnp.argmax(self.logits(params, norm, obs), axis=-1).astype(jnp.int32)
-
-    def _top2_weights(self, logits):
-        """Softmax over the two highest logits, zero elsewhere: (..., K), sums to 1."""
-        top = jax.lax.top_k(logits, 2)[1]
-        mask = jax.nn.one_hot(top, self.num_experts).sum(-2) > 0
-        return jax.nn.softmax(jnp.where(mask, logits, -jnp.inf), axis=-1)
-
-    def _fuse(self, weights, actions):
-        return jnp.einsum("...k,...kj->...j", weights, actions)
-
-    def _select(self, choice, actions):
-        return self._fuse(jax.nn.one_hot(choice, self.num_experts, dtype=actions.dtype), actions)
+        return self.policy.choice(self, params, norm, obs)
 
     def deterministic(self, params, norm, obs: Observation):
-        actions = self.expert_actions(params, obs)
-        if self.mode == "top2":
-            return self._fuse(self._top2_weights(self.logits(params, norm, obs)), actions)
-        return self._select(self.choice(params, norm, obs), actions)
+        return self.policy.deterministic(self, params, norm, obs, self.expert_actions(params, obs))
 
     def sample(self, params, norm, obs: Observation, key):
-        actions = self.expert_actions(params, obs)
-        logits = self.logits(params, norm, obs)
-        if self.mode == "top2":
-            mean = self._fuse(self._top2_weights(logits), actions)
-            log_std = jnp.broadcast_to(params["log_std"], mean.shape)
-            action = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
-            choice = jnp.argmax(logits, axis=-1).astype(jnp.int32)
-            return (action, {"choice": choice, "expert_actions": actions},
-                    losses.gaussian_log_prob(action, mean, log_std))
-        if self.mode == "oracle":
-            choice = self.expert_of_group[obs.group]
-            return self._select(choice, actions), {"choice": choice}, jnp.zeros(())
-        choice = jax.random.categorical(key, logits).astype(jnp.int32)
-        logp = jax.nn.log_softmax(logits)[choice]
-        return self._select(choice, actions), {"choice": choice}, logp
+        return self.policy.sample(self, params, norm, obs, self.expert_actions(params, obs), key)
 
     def evaluate(self, params, norm, obs: Observation, extras, action):
-        logits = self.logits(params, norm, obs)
-        if self.mode == "top2":
-            mean = self._fuse(self._top2_weights(logits), extras["expert_actions"])
-            log_std = jnp.broadcast_to(params["log_std"], mean.shape)
-            return (losses.gaussian_log_prob(action, mean, log_std),
-                    losses.gaussian_entropy(log_std), jnp.zeros(()), {})
-        if self.mode == "oracle":
-            zero = jnp.zeros(logits.shape[:-1])
-            return zero, zero, jnp.zeros(()), {}
-        logp_all = jax.nn.log_softmax(logits)
-        logp = jnp.take_along_axis(logp_all, extras["choice"][..., None], -1)[..., 0]
-        entropy = -jnp.sum(jnp.exp(logp_all) * logp_all, -1)
-        return logp, entropy, jnp.zeros(()), {}
+        return self.policy.evaluate(self, params, norm, obs, extras, action)
 
     def value(self, params, norm, critic_obs):
         return self.critic.apply(params["critic"], norm_lib.normalize(norm["critic"], critic_obs))
@@ -223,11 +286,19 @@ def gate_config(mode="top1", name="gate"):
     return c
 
 
-def resolve_config(cfg):
-    """Fill `expert_groups` from the expert runs (called once, before training)."""
+def resolve_config(cfg, note=None):
+    """Fill `expert_groups` from the expert runs (called once, before training), and run
+    the gate on the experts' physics profile: a policy is only valid at the physics step
+    it was trained at. `note`: a callable told when the profile changes."""
     _, ecfg, groups = load_experts(expert_dirs(cfg))
     cfg.expert_groups = ",".join(robot.EXPERT_GROUPS[g] for g in groups)
     cfg.expert_use_vae = bool(ecfg.use_vae)
+    profile = ecfg.env.get("profile", "default")
+    if cfg.env.profile != profile:
+        if note is not None:
+            note(f"note: the experts were trained with physics profile {profile!r}; the gate uses it "
+                 f"too (not {cfg.env.profile!r})")
+        cfg.env.profile = profile
     return cfg
 
 
@@ -238,13 +309,9 @@ def make_agent(cfg: ml_collections.ConfigDict, *, load=True) -> GateAgent:
     dirs = expert_dirs(cfg)
     groups_txt = [g for g in str(cfg.get("expert_groups", "")).split(",") if g]
     groups = [robot.group_index(g) for g in groups_txt] or None
-    from pathlib import Path
-
-    from telegate_jax.stages.runs import load_config
-
     first = Path(dirs[0])
     if (first / "config.json").is_file():
-        expert = expert_lib.make_agent(load_config(first))
+        expert = expert_lib.make_agent(run_files.load_config(first))
     else:
         expert = expert_lib.ExpertAgent(alpha=cfg.env.alpha, use_vae=bool(cfg.expert_use_vae))
     loader = (lambda: load_experts(dirs)[0]) if load else None

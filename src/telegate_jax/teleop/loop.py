@@ -100,13 +100,27 @@ class Simulator:
         return self.data.xpos[self.body_ids], self.data.xquat[self.body_ids]
 
 
+def body_errors(robot_pos, robot_quat, ref_pos, ref_quat) -> np.ndarray:
+    """Position error (m) of every body relative to the pelvis, each in its pelvis frame."""
+    return np.linalg.norm(deploy.body_pos_local(robot_pos, robot_quat)
+                          - deploy.body_pos_local(ref_pos, ref_quat), axis=-1)
+
+
 def body_error(robot_pos, robot_quat, ref_pos, ref_quat, bodies=robot.TRACKED_BODIES) -> float:
     """Mean position error (m) of `bodies` relative to the pelvis, each in its pelvis frame."""
-    def local(p, q):
-        return deploy.quat_rotate_inv(np.broadcast_to(q[0], p.shape[:-1] + (4,)), p - p[0])
+    return float(body_errors(robot_pos, robot_quat, ref_pos, ref_quat)[bodies].mean())
 
-    err = np.linalg.norm(local(robot_pos, robot_quat) - local(ref_pos, ref_quat), axis=-1)
-    return float(err[bodies].mean())
+
+def failed(robot_pos, robot_quat, ref_pos, ref_quat, body_threshold=0.5, shoulder_threshold=0.3) -> bool:
+    """The env's termination rule (`envs.terminations.failure`) in numpy: a tracked body
+    more than `body_threshold` from its reference (pelvis frame), a shoulder's height more
+    than `shoulder_threshold` off, or a non-finite state. A robot lying on the floor can
+    keep small pelvis-frame errors; the shoulder height rule catches it."""
+    if not (np.isfinite(robot_pos).all() and np.isfinite(robot_quat).all()):
+        return True
+    err = body_errors(robot_pos, robot_quat, ref_pos, ref_quat)[robot.TRACKED_BODIES]
+    shoulder = np.abs(robot_pos[robot.SHOULDERS, 2] - ref_pos[robot.SHOULDERS, 2])
+    return bool(np.any(err > body_threshold) or np.any(shoulder > shoulder_threshold))
 
 
 def _pct(x) -> dict:
@@ -138,6 +152,9 @@ class TeleopLoop:
                                       "mode", "seq")}
         self.overruns = 0
         self.nonfinite = 0
+        term = meta.get("termination", {})
+        self.thresholds = (float(term.get("body_threshold", 0.5)), float(term.get("shoulder_threshold", 0.3)))
+        self.failed_at = None   # s since the first reference frame, by the env's termination rule
         self.frames, self.ref_frames = [], []  # robot and reference qpos per video frame
         self.ref_qpos = self.sim.data.qpos.copy()
 
@@ -168,6 +185,8 @@ class TeleopLoop:
         self.ref_qpos = np.concatenate([ref.pose.root_pos, ref.pose.root_quat, ref.pose.joint_pos])
         if self.placed:  # the robot is the outcome of the previous tick's target
             rp, rq = self.sim.body_state()
+            if self.failed_at is None and failed(rp, rq, ref_pos, ref_quat, *self.thresholds):
+                self.failed_at = len(self.log["error"]) * self.dt
             self.log["error"].append(body_error(rp, rq, ref_pos, ref_quat))
             self.log["joint_error"].append(float(np.abs(d.qpos[7:] - ref.pose.joint_pos).mean()))
             self.log["root_height"].append(float(d.qpos[2]))
@@ -231,8 +250,9 @@ class TeleopLoop:
         lat_txt = (f"lat p50 {np.percentile(lat, 50):5.2f} p99 {np.percentile(lat, 99):5.2f} ms"
                    if lat.size else "lat -")
         err_txt = f"err {np.mean(err) * 1e3:6.1f} mm" if err else "err -"
+        fail = "" if self.failed_at is None else f"  FAILED at {self.failed_at:.2f} s"
         return (f"t {t:6.1f}s  {lat_txt}  pkts {st['accepted']} ok {st['dropped']} dropped "
-                f"{st['late']} late  {err_txt}  expert {expert}  [{self.log['mode'][-1]}]")
+                f"{st['late']} late  {err_txt}  expert {expert}  [{self.log['mode'][-1]}]{fail}")
 
     def report(self, ticks: int) -> dict:
         err = np.asarray(self.log["error"]) * 1e3
@@ -254,7 +274,8 @@ class TeleopLoop:
                                          "p95": float(np.percentile(err, 95)) if err.size else None,
                                          "max": float(err.max()) if err.size else None},
                          "joint_rad": float(np.mean(joint)) if joint else None,
-                         "ticks": int(err.size)},
+                         "ticks": int(err.size), "failed_at_s": self.failed_at,
+                         "thresholds_m": {"body": self.thresholds[0], "shoulder": self.thresholds[1]}},
             "experts": usage, "switches": switches, "modes": modes,
             "final_mode": self.log["mode"][-1] if self.log["mode"] else None,
         }
@@ -272,10 +293,15 @@ def format_report(r: dict) -> str:
         f" overruns {r['overruns']}",
         f"  packets: {s['received']} received, {s['accepted']} accepted, {s['dropped']} dropped "
         f"(invalid: {bad}; duplicate {s['duplicate']}, reordered {s['reordered']}), late {s['late']}, "
-        f"lost {s['lost']}, used {s['used']}, stale events {s['stale_events']}",
+        f"lost {s['lost']}, used {s['used']}, stale events {s['stale_events']}"
+        + ("" if "recv_buffer_bytes" not in s else
+           f"; dropped by the OS (full receive buffer of {s['recv_buffer_bytes']} bytes): "
+           + ("n/a" if s.get("kernel_dropped") is None else str(s["kernel_dropped"]))),
         f"  tracking error: body {f(tr['body_pos_mm']['mean'], '.1f')} mm mean, "
         f"{f(tr['body_pos_mm']['p95'], '.1f')} p95, {f(tr['body_pos_mm']['max'], '.1f')} max; "
-        f"joints {f(tr['joint_rad'], '.4f')} rad",
+        f"joints {f(tr['joint_rad'], '.4f')} rad; "
+        + ("never failed" if tr["failed_at_s"] is None else f"FAILED at {tr['failed_at_s']:.2f} s")
+        + " (the env's termination rule)",
         "  experts: " + ", ".join(f"{g} {100 * v:.0f}%" for g, v in r["experts"].items())
         + f"; switches {r['switches']}; modes {r['modes']}",
     ]

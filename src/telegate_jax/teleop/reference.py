@@ -123,7 +123,7 @@ def frame_pose(frame) -> Pose:
 class ReferenceStream:
     """The watchdog: newest frame + time -> the reference of this tick (see module doc)."""
 
-    def __init__(self, dt: float = 0.02, *, stale_s=0.1, hold_s=0.4, blend_s=1.0, resume_s=0.5):
+    def __init__(self, dt: float = robot.CONTROL_DT, *, stale_s=0.1, hold_s=0.4, blend_s=1.0, resume_s=0.5):
         self.dt, self.stale_s, self.hold_s = dt, stale_s, hold_s
         self.blend_s, self.resume_s = blend_s, resume_s
         self.stale_events = 0

@@ -17,15 +17,7 @@ import time
 import numpy as np
 
 from telegate_jax.teleop import packet as pk
-
-
-def parse_udp(url: str) -> tuple[str, int]:
-    if not url.startswith("udp://"):
-        raise ValueError(f"{url}: expected udp://HOST:PORT")
-    host, _, port = url[6:].rpartition(":")
-    if not host or not port.isdigit():
-        raise ValueError(f"{url}: expected udp://HOST:PORT")
-    return host, int(port)
+from telegate_jax.teleop.source import parse_udp
 
 
 def clip_packets(root_pos, root_quat, joint_pos, fps, rate, seconds=None, loop=False, seq0=0):
@@ -78,7 +70,12 @@ def main(argv=None) -> int:
     if args.rate <= 0 or not np.isfinite(args.rate):
         print("send: error: --rate must be positive", file=sys.stderr)
         return 2
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        family, _, _, _, address = socket.getaddrinfo(*address, type=socket.SOCK_DGRAM)[0]
+    except OSError as exc:
+        print(f"send: error: {args.to}: cannot resolve the address ({exc})", file=sys.stderr)
+        return 2
+    sock = socket.socket(family, socket.SOCK_DGRAM)
     print(f"send: {clip.name} ({clip.seconds:.1f} s at {clip.fps:g} Hz) to {args.to} at {args.rate:g} Hz",
           file=sys.stderr)
     try:

@@ -13,8 +13,13 @@ Both deliver `Frame`s through one `PacketFilter`, which validates every datagram
   consecutive "reordered" packets, so a restarted pipeline is not locked out.
 
 `UdpSource` binds 127.0.0.1 unless told otherwise (a non-loopback address needs
-`allow_remote=True`) and reads the socket on its own thread, so a flood of junk costs
-the control loop no time but a lock; `poll()` returns the newest accepted frame.
+`allow_remote=True`; IPv6 as `udp://[::1]:PORT`) and reads the socket on its own thread,
+so a flood of junk costs the control loop no time but a lock; `poll()` returns the
+newest accepted frame. Its receive buffer is sized explicitly (`RECV_BUFFER`; the size
+the kernel granted is reported), and where the OS offers it (Linux `SO_RXQ_OVFL`) the
+datagrams the kernel dropped because that buffer was full are counted as
+`kernel_dropped` (None where the OS cannot tell; the kernel reports a drop with the next
+datagram that arrives).
 `FileSource` replays a clip at 50 Hz on the loop's clock (wall time with --realtime,
 simulated time otherwise), encoding each frame as a packet so it takes the same path.
 """
@@ -23,6 +28,8 @@ from __future__ import annotations
 
 import ipaddress
 import socket
+import struct
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -32,6 +39,8 @@ import numpy as np
 from telegate_jax.teleop import packet as pk
 
 SEQ_MOD = 1 << 32
+RECV_BUFFER = 1 << 22          # bytes asked of the kernel: ~25,000 packets, 8 min at 50 Hz
+SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40 if sys.platform.startswith("linux") else None)
 
 
 @dataclass(frozen=True)
@@ -54,6 +63,7 @@ class StreamStats:
     lost: int = 0
     late: int = 0
     restarts: int = 0
+    kernel_dropped: int | None = None     # datagrams the OS dropped (full receive buffer)
 
     @property
     def dropped(self) -> int:
@@ -62,7 +72,8 @@ class StreamStats:
     def as_dict(self) -> dict:
         return {"received": self.received, "accepted": self.accepted, "dropped": self.dropped,
                 "invalid": dict(self.invalid), "duplicate": self.duplicate, "reordered": self.reordered,
-                "lost": self.lost, "late": self.late, "restarts": self.restarts}
+                "lost": self.lost, "late": self.late, "restarts": self.restarts,
+                "kernel_dropped": self.kernel_dropped}
 
 
 def seq_delta(new: int, old: int) -> int:
@@ -126,9 +137,24 @@ class PacketFilter:
 
 def is_loopback(host: str) -> bool:
     try:
-        return ipaddress.ip_address(socket.gethostbyname(host)).is_loopback
+        infos = socket.getaddrinfo(host, None, proto=socket.IPPROTO_UDP)
+        return bool(infos) and all(ipaddress.ip_address(i[4][0]).is_loopback for i in infos)
     except (OSError, ValueError):
         return False
+
+
+def parse_udp(spec: str) -> tuple[str, int]:
+    """`udp://HOST:PORT` or `udp://[IPV6]:PORT` -> (host, port), checked."""
+    rest = spec[len("udp://"):]
+    if rest.startswith("["):
+        host, sep, port = rest[1:].partition("]:")
+    else:
+        host, sep, port = rest.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise ValueError(f"{spec}: expected udp://HOST:PORT (IPv6: udp://[ADDRESS]:PORT)")
+    if not 0 <= int(port) < 65536:
+        raise ValueError(f"{spec}: port {port} is outside 0..65535")
+    return host, int(port)
 
 
 class UdpSource:
@@ -138,17 +164,38 @@ class UdpSource:
 
     def __init__(self, host: str = "127.0.0.1", port: int = 9870, *, allow_remote: bool = False,
                  filter: PacketFilter | None = None, clock=time.monotonic):
+        where = f"udp://[{host}]:{port}" if ":" in host else f"udp://{host}:{port}"
+        if not 0 <= port < 65536:
+            raise ValueError(f"{where}: port {port} is outside 0..65535")
         if not allow_remote and not is_loopback(host):
-            raise ValueError(f"udp://{host}:{port}: not a loopback address; the robot listens on "
+            raise ValueError(f"{where}: not a loopback address; the robot listens on "
                              "127.0.0.1 unless you pass --allow-remote")
         self.filter = filter or PacketFilter()
         self.clock = clock
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+            family, _, _, _, addr = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
+        except OSError as exc:
+            raise ValueError(f"{where}: cannot resolve the address ({exc})") from None
+        self.sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECV_BUFFER)
         except OSError:
             pass
-        self.sock.bind((host, port))
+        self.recv_buffer = self.sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        self._overflow = False
+        if SO_RXQ_OVFL is not None:
+            try:
+                self.sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+                self._overflow = True
+                self.filter.stats.kernel_dropped = 0
+            except OSError:
+                pass
+        try:
+            self.sock.bind(addr)
+        except OSError as exc:
+            self.sock.close()
+            raise ValueError(f"{where}: cannot listen there ({exc.strerror or exc}; another "
+                             "program may hold the port)") from None
         self.sock.settimeout(0.05)
         self.address = self.sock.getsockname()
         self._stop = threading.Event()
@@ -156,15 +203,21 @@ class UdpSource:
         self._thread.start()
 
     def _run(self):
+        space = socket.CMSG_SPACE(4) if self._overflow else 0
         while not self._stop.is_set():
             try:
-                data = self.sock.recv(65536)
+                data, ancillary, _, _ = self.sock.recvmsg(65536, space)
             except TimeoutError:
                 continue
             except OSError:
                 if self._stop.is_set():
                     break
                 continue
+            for level, kind, payload in ancillary:
+                if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(payload) >= 4:
+                    # the kernel's count of datagrams dropped on this socket since it opened
+                    with self.filter._lock:
+                        self.filter.stats.kernel_dropped = struct.unpack("I", payload[:4])[0]
             self.filter.feed(data, self.clock(), time.time())
 
     def poll(self, now: float) -> Frame | None:
@@ -175,7 +228,7 @@ class UdpSource:
         return False
 
     def stats(self) -> dict:
-        return self.filter.snapshot()[1]
+        return {**self.filter.snapshot()[1], "recv_buffer_bytes": self.recv_buffer}
 
     def close(self):
         self._stop.set()
@@ -235,8 +288,6 @@ def parse_source(spec: str, *, fps=None, allow_remote=False):
     if spec.startswith("file:"):
         return FileSource.from_file(spec[5:], fps=fps)
     if spec.startswith("udp://"):
-        host, _, port = spec[6:].rpartition(":")
-        if not host or not port.isdigit():
-            raise ValueError(f"{spec}: expected udp://HOST:PORT")
-        return UdpSource(host, int(port), allow_remote=allow_remote)
+        host, port = parse_udp(spec)
+        return UdpSource(host, port, allow_remote=allow_remote)
     raise ValueError(f"{spec}: expected file:CLIP or udp://HOST:PORT")

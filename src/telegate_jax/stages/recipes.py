@@ -1,0 +1,77 @@
+"""Training recipes: named sets of the settings that decide how fast an expert learns.
+
+`paper` is the paper's appendix exactly (32768 envs x 20 steps, 4 epochs x 32
+minibatches, learning rate 3e-4, physics 0.002 s x 10, every episode from its segment's
+first frame). `fast` (the default) keeps the method -- observations, reward terms,
+the VAE prior in the PPO loss, the failure curriculum, the terminations -- and changes
+only how the samples are gathered and used, after the public G1 tracking recipe of
+BeyondMimic (README, "Training recipes", has the measurements):
+
+| setting | paper | fast | why |
+|---|---|---|---|
+| num_envs x unroll_length | 32768 x 20 | 8192 x 24 | ~4x more policy updates a minute |
+| update_epochs x num_minibatches | 4 x 32 | 5 x 4 | 20 large steps, not 128 small ones |
+| learning_rate, lr_schedule | 3e-4 constant | 1e-3 adaptive KL (0.01) | the step follows the policy |
+| env.profile | default (2 ms x 10) | fast (5 ms x 4) | 2.5x the physics rate |
+| env.start_frame | first | uniform | every phase practised at once |
+| net_precision (GPU) | float32 | tensorfloat32 | tensor cores for the networks |
+
+A config records its recipe in `recipe`. `--config.recipe=paper` on the training CLI
+switches every field of this table that neither the config file nor the command line
+set to something else (`switch`).
+"""
+
+from __future__ import annotations
+
+RECIPES = {
+    "paper": {"num_envs": 32768, "unroll_length": 20, "update_epochs": 4, "num_minibatches": 32,
+              "learning_rate": 3e-4, "lr_schedule": "constant", "net_precision": "",
+              "env.profile": "default", "env.start_frame": "first"},
+    "fast": {"num_envs": 8192, "unroll_length": 24, "update_epochs": 5, "num_minibatches": 4,
+             "learning_rate": 1e-3, "lr_schedule": "adaptive_kl", "net_precision": "tensorfloat32",
+             "env.profile": "fast", "env.start_frame": "uniform"},
+}
+DEFAULT = "fast"
+
+
+def _get(cfg, dotted):
+    for part in dotted.split("."):
+        cfg = cfg[part]
+    return cfg
+
+
+def _set(cfg, dotted, value):
+    *head, last = dotted.split(".")
+    for part in head:
+        cfg = cfg[part]
+    cfg[last] = value
+
+
+def check(name: str) -> str:
+    if name not in RECIPES:
+        raise ValueError(f"recipe {name!r}: expected one of {sorted(RECIPES)}")
+    return name
+
+
+def apply(cfg, name: str):
+    """Set every recipe field of `cfg` to recipe `name`'s value (in place); returns cfg."""
+    for field, value in RECIPES[check(name)].items():
+        _set(cfg, field, value)
+    cfg.recipe = name
+    return cfg
+
+
+def switch(cfg, base, overridden=()):
+    """`cfg` (a config file's result `base` with command-line overrides applied) moved to
+    the recipe `cfg.recipe` names, when that differs from `base.recipe`: each recipe field
+    takes the new recipe's value unless the command line set it (`overridden`: dotted
+    field names) or the config file had changed it from its own recipe's value. In place;
+    returns cfg."""
+    new, old = check(cfg.recipe), check(base.recipe)
+    if new == old:
+        return cfg
+    for field, value in RECIPES[new].items():
+        if field in overridden or _get(base, field) != RECIPES[old][field]:
+            continue
+        _set(cfg, field, value)
+    return cfg

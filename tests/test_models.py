@@ -1,0 +1,81 @@
+"""The shipped walk_run expert (models/walk_run): it loads with numpy alone and tracks a
+synthetic walking clip it never saw in the numpy teleop loop; the loop says when a robot
+fails by the env's termination rule."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from telegate_jax import deploy, robot
+from telegate_jax.motion import formats
+from telegate_jax.motion.synth import generate_library
+from telegate_jax.teleop import loop, source
+
+MODEL = Path(__file__).resolve().parents[1] / "models" / "walk_run"
+SECONDS = 5.0
+
+
+@pytest.fixture(scope="module")
+def walk_clip(tmp_path_factory):
+    """A synthetic walk of another seed than the training library's (seed 0)."""
+    folder = tmp_path_factory.mktemp("walk7")
+    generate_library(folder, minutes=0.2, seed=7, categories=["walk"], workers=1)
+    clip = formats.load_clip(sorted(folder.glob("walk_*.npz"))[0])
+    assert clip.joint_pos.shape[0] / clip.fps >= SECONDS
+    return clip
+
+
+def _replay(policy, clip, seconds=SECONDS):
+    src = source.FileSource(clip.root_pos, clip.root_quat, clip.joint_pos, clip.fps, clip.name)
+    return loop.TeleopLoop(policy, src, loop.LoopConfig(duration=seconds, live_every=0.0)).run()
+
+
+def test_the_shipped_export_describes_itself():
+    meta = json.loads((MODEL / deploy.JSON_NAME).read_text())
+    assert meta["kind"] == "expert" and meta["expert_groups"] == ["walk_run"]
+    assert meta["termination"]["body_threshold"] == 0.5 and meta["termination"]["shoulder_threshold"] == 0.3
+    assert (MODEL / deploy.NPZ_NAME).stat().st_size < 20e6
+    for name in ("table.md", "learning_curve.png", "README.md"):
+        assert (MODEL / name).is_file(), name
+
+
+def test_the_shipped_walk_run_expert_tracks_a_walk_in_the_numpy_teleop_loop(walk_clip):
+    report = _replay(deploy.load_policy(MODEL), walk_clip)
+    tracking = report["tracking"]
+    assert tracking["failed_at_s"] is None, tracking
+    assert tracking["ticks"] >= int(SECONDS * 50) - 2
+    assert tracking["body_pos_mm"]["mean"] < 60.0, tracking
+    assert report["nonfinite_actions"] == 0
+
+
+def test_the_loop_reports_when_the_robot_fails(walk_clip):
+    """A policy that commands the joints far from the reference makes the robot fall:
+    the report's failed_at_s says when, and the live line says FAILED."""
+    policy = deploy.load_policy(MODEL)
+    act = policy.act
+    policy.act = lambda o, m, h: (np.full(robot.NUM_JOINTS, 1.5), act(o, m, h)[1])
+    report = _replay(policy, walk_clip)
+    failed_at = report["tracking"]["failed_at_s"]
+    assert failed_at is not None and 0.0 < failed_at < SECONDS
+    assert "FAILED at" in loop.format_report(report)
+
+
+def test_failure_rule_matches_the_env_rule_on_simple_poses():
+    """Standing on the reference: not failed; a tracked body 0.6 m off (pelvis frame):
+    failed; the whole robot lowered 0.35 m with the same posture (lying, small pelvis-frame
+    errors): failed by the shoulder-height rule; a NaN: failed."""
+    pos = np.zeros((robot.NUM_BODIES, 3))
+    pos[:, 2] = 0.8
+    pos[robot.SHOULDERS, 2] = 1.2
+    quat = np.tile([1.0, 0, 0, 0], (robot.NUM_BODIES, 1))
+    assert not loop.failed(pos, quat, pos, quat)
+    moved = pos.copy()
+    moved[robot.HANDS[0], 0] += 0.6
+    assert loop.failed(moved, quat, pos, quat)
+    assert loop.failed(pos - [0, 0, 0.35], quat, pos, quat)
+    assert not loop.failed(pos - [0, 0, 0.25], quat, pos, quat)
+    nan = pos.copy()
+    nan[3, 1] = np.nan
+    assert loop.failed(nan, quat, pos, quat)
