@@ -78,7 +78,7 @@ synth:
 # and, where $TELEGATE_G1_MOVES points at the G1 Moves clips, the dance clips packed
 # compactly in .gpu_data/dance. Both are ignored by git, so a fresh checkout makes them again.
 gpu-prep:
-	bash bench/gpu_wheels.sh
+	bash bench/gpu.sh wheels
 	@if [ -n "$$TELEGATE_G1_MOVES" ]; then \
 	  $(BIN)/python bench/pack_motions.py "$$TELEGATE_G1_MOVES/csv" --fps 60 --category dance --out .gpu_data/dance; \
 	else echo "TELEGATE_G1_MOVES not set: no .gpu_data/dance (the synthetic library needs none)"; fi

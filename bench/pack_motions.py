@@ -1,6 +1,6 @@
 """Pack motion clips compactly for the GPU machine (the working tree travels with <= 64 MiB).
 
-    python bench/pack_motions.py ../shared/motions/g1_moves/csv --fps 60 --category dance \
+    python bench/pack_motions.py $TELEGATE_G1_MOVES/csv --fps 60 --category dance \
         --out .gpu_data/dance
 
 Each clip becomes a holosoma-layout npz: `qpos` (T, 36: root xyz, root quaternion w x y z,

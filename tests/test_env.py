@@ -7,6 +7,7 @@ import pytest
 
 from telegate_jax import robot
 from telegate_jax.envs import curriculum, observations, randomization, rewards, terminations
+from telegate_jax.envs.frames import reference_state
 from telegate_jax.envs.tracking import TrackingEnv, default_config
 from telegate_jax.motion import kinematics, library
 
@@ -46,7 +47,7 @@ def jitted(env):
 
 
 def _ref_state(lib, frame):
-    return jax.tree_util.tree_map(jnp.asarray, rewards.reference_state(lib, frame))
+    return jax.tree_util.tree_map(jnp.asarray, reference_state(lib, frame))
 
 
 # ------------------------------------------------------------------ rewards
@@ -85,6 +86,21 @@ def test_tracking_terms_are_maximal_at_the_reference_and_fall_with_offset(lib):
         for name in names:
             values = [float(s[name]) for s in series]
             assert all(a > b for a, b in zip(values, values[1:], strict=False)), (name, values)
+
+
+def test_reward_scales_come_from_the_env_config(lib):
+    """A term is exp(-s * error) with s from `env.reward_scales`: s = 0 makes it 1 whatever
+    the error, doubling s squares it; the config reaches EnvParams."""
+    ref = _ref_state(lib, 120)
+    moved = ref.replace(body_pos=ref.body_pos.at[1:, 0].add(0.05))
+    base = rewards.tracking_terms(moved, ref)
+    off = rewards.tracking_terms(moved, ref, rewards.RewardScales(foot_pos=0.0))
+    twice = rewards.tracking_terms(moved, ref, rewards.RewardScales(upper_body_pos=20.0))
+    assert float(base["foot_pos"]) < 0.99 and float(off["foot_pos"]) == pytest.approx(1.0)
+    assert float(twice["upper_body_pos"]) == pytest.approx(float(base["upper_body_pos"]) ** 2, rel=1e-5)
+    cfg = default_config()
+    cfg.reward_scales.foot_pos = 3.0
+    assert float(TrackingEnv(cfg).default_params(lib).reward_scales.foot_pos) == 3.0
 
 
 def test_penalties_are_zero_at_rest(lib):

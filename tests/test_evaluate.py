@@ -15,7 +15,8 @@ import train_helpers
 from flax import struct
 
 from telegate_jax import evaluate, robot
-from telegate_jax.envs import rewards, terminations
+from telegate_jax.envs import terminations
+from telegate_jax.envs.frames import reference_state
 from telegate_jax.envs.tracking import TrackingEnv
 from telegate_jax.evaluate import cli as eval_cli
 from telegate_jax.motion import kinematics, library
@@ -69,7 +70,7 @@ def _kinematic_playback(lib):
 
 
 def _stats_of_playback(robot_s, lib, frames, dt=0.02):
-    ref_s = jax.vmap(rewards.reference_state, in_axes=(None, 0))(lib, frames)
+    ref_s = jax.vmap(reference_state, in_axes=(None, 0))(lib, frames)
     err = jax.vmap(evaluate.frame_errors)(robot_s, ref_s)
     qpos = jnp.concatenate([robot_s.body_pos[:, 0], robot_s.body_quat[:, 0], robot_s.joint_pos], -1)
     fail = jax.vmap(terminations.failure)(robot_s, ref_s, qpos, robot_s.joint_vel)
@@ -95,7 +96,7 @@ def test_kinematic_reference_playback_scores_zero_error_and_full_success():
     assert float(jnp.max(err["plve"])) < 1e-5     # m/frame
     # the pelvis really moves in its own frame: a frozen robot would show it
     still = robot_s.replace(body_lin_vel=jnp.zeros_like(robot_s.body_lin_vel))
-    ref_s = jax.vmap(rewards.reference_state, in_axes=(None, 0))(lib, frames)
+    ref_s = jax.vmap(reference_state, in_axes=(None, 0))(lib, frames)
     assert float(jnp.mean(jax.vmap(evaluate.frame_errors)(still, ref_s)["plve"])) > 0.005
     summary = evaluate.summarize(_np({k: v[None] for k, v in stats.items()}), [0], ["walk"])
     o = summary["overall"]
@@ -112,7 +113,7 @@ def test_kinematic_reference_playback_scores_zero_error_and_full_success():
 @pytest.fixture(scope="module")
 def ref_state():
     lib = library.build_library([_moving_clip(0.5)]).to_device()
-    return rewards.reference_state(lib, 10)
+    return reference_state(lib, 10)
 
 
 def test_constant_joint_offset_gives_offset_over_29(ref_state):
@@ -320,6 +321,8 @@ class ScheduledGate:
     reference, so switch counts, expert use and the jump at switches are known."""
 
     num_experts = 2
+    gated = True
+    use_vae = False
 
     def __init__(self, expert):
         self.expert = expert

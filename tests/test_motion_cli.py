@@ -125,3 +125,23 @@ def test_a_clip_shorter_than_the_observation_window_is_refused(tmp_path):
     empty = tmp_path / "e.npz"
     empty.write_bytes(b"")
     assert not library.is_library_file(empty)      # no EOFError: the reader names the problem
+
+
+CLIS = ["telegate_jax.train", "telegate_jax.evaluate", "telegate_jax.export", "telegate_jax.deploy",
+        "telegate_jax.teleop", "telegate_jax.teleop.send", "telegate_jax.render", "telegate_jax.motion",
+        "telegate_jax.plots", "telegate_jax.envs.bench"]
+
+
+def test_every_cli_answers_help_with_exit_0():
+    """--help exits 0 on every CLI, and the usage line names the command to type."""
+    import pytest
+
+    failures = []
+    for module in CLIS:
+        proc = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True, text=True,
+                              timeout=300)
+        want = "flags:" if module == "telegate_jax.train" else f"usage: python -m {module}"
+        if proc.returncode != 0 or want not in proc.stdout:
+            failures.append((module, proc.returncode, proc.stdout[:200], proc.stderr[-300:]))
+    if failures:
+        pytest.fail(str(failures))

@@ -202,3 +202,22 @@ def test_logger_keeps_nan_in_the_csv_and_leaves_it_out_of_tensorboard(tmp_path):
     assert rows[0]["rollout/episode_length"] == "nan" and rows[1]["rollout/episode_length"] == "28.0"
     assert logger.tb.calls == [("loss/total", 2.5, 160), ("rollout/episode_length", 28.0, 320),
                                ("loss/total", 1.5, 320)]
+
+
+def test_train_rate_benchmark_reports_physics_env_and_training_from_one_process(tmp_path):
+    """bench/train_rate.py on a CPU-sized config: three positive rates, their ratios and
+    the update's split, all from measured times (nothing asserted about speed)."""
+    import json
+
+    from conftest import bench_module
+
+    out = tmp_path / "rate.json"
+    rc = bench_module("train_rate").main([
+        "--config", "experiments/smoke.py", "--updates", "1", "--json", str(out),
+        "--set", "num_envs=4", "--set", "unroll_length=4", "--set", "num_minibatches=2",
+        "--set", "update_epochs=1", "--set", "synth_minutes=2.0"])
+    assert rc == 0
+    r = json.loads(out.read_text())
+    assert r["physics"] > 0 and r["env"] > 0 and r["training"] > 0
+    assert r["training_over_env"] == pytest.approx(r["training"] / r["env"])
+    assert r["env_share_of_update_s"] + r["networks_share_of_update_s"] == pytest.approx(r["update_s"])

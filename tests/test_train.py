@@ -117,10 +117,12 @@ def test_train_cli_smoke_run(tmp_path):
     cmd = [sys.executable, "-m", "telegate_jax.train", "--config", smoke,
            "--config.num_envs=4", "--config.unroll_length=4", "--config.num_minibatches=2",
            "--config.update_epochs=1", "--config.num_updates=2", "--config.tensorboard=True",
+           "--config.checkpoint_every=1", "--config.eval_every=0",
            f"--motions={motions}", f"--run_dir={out}"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1200)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "checkpoint:" in proc.stdout and (out / "checkpoints" / "2").is_dir()
+    assert "Waiting for previous save" not in proc.stderr     # orbax's noise stays out of the progress line
     assert (out / "metrics.csv").is_file() and any((out / "tb").iterdir())
     bad = subprocess.run(cmd[:5] + ["--motions=/nonexistent.csv", f"--run_dir={tmp_path / 'x'}"],
                          capture_output=True, text=True, timeout=600)
@@ -206,7 +208,7 @@ def test_portable_checkpoint_of_the_paper_sized_expert_fits_its_limits(tmp_path)
 
     cfg = expert.expert_config()
     agent = expert.make_agent(cfg)
-    obs = jax.tree_util.tree_map(lambda x: x[:1], train_helpers.example_observation())
+    obs = train_helpers.example_observation()
     params = agent.init(jax.random.PRNGKey(0), obs)
     opt = train.make_optimizer(cfg)
     ts = train.TrainState(params=params, opt_state=opt.init(params),
@@ -218,12 +220,17 @@ def test_portable_checkpoint_of_the_paper_sized_expert_fits_its_limits(tmp_path)
     assert max(sizes) <= 15 * 2**20 and sum(sizes) <= 60 * 2**20, sizes
     from telegate_jax.nets.policy import Actor
 
-    small_agent = expert.make_agent(train_helpers.tiny_config())
-    small_agent.actor = Actor(hidden=(64, 64))
-    other = ts.replace(params=small_agent.init(jax.random.PRNGKey(0), obs))
-    other = other.replace(opt_state=opt.init(other.params))
-    with pytest.raises(checkpoint.PortableCheckpointError, match=r"part-\d+\.npz: field .*actor"):
-        checkpoint.load_portable(tmp_path / "p", other)
+    def like(hidden):
+        a = expert.make_agent(train_helpers.tiny_config())
+        a.actor = Actor(hidden=hidden)
+        p = a.init(jax.random.PRNGKey(0), obs)
+        return ts.replace(params=p, opt_state=opt.init(p))
+
+    error = checkpoint.PortableCheckpointError
+    with pytest.raises(error, match=r"manifest.json: does not fit this config"):
+        checkpoint.load_portable(tmp_path / "p", like((64, 64)))                   # other layers
+    with pytest.raises(error, match=r"part-\d+\.npz: field .*actor.* is float32"):
+        checkpoint.load_portable(tmp_path / "p", like((512, 512, 256, 256, 64)))   # other widths
 
 
 def test_resume_drops_rows_logged_after_the_restored_checkpoint(setup, compiled, tmp_path):
@@ -304,3 +311,15 @@ def test_train_help_exits_0_and_lists_the_flags():
     assert "--config: experiment config file (required)" in proc.stdout
     assert "--init_from" in proc.stdout and "--category" in proc.stdout
     assert "default: 'None'" not in proc.stdout
+
+
+def test_progress_line_names_what_the_plot_names_and_hides_what_is_not_known():
+    """The first update's time is its compile: no ETA from it; no ended episode: "-", not
+    "nan"; the reward shown is the tracking reward the learning curve plots."""
+    metrics = {"rollout/tracking_reward": 4.71, "rollout/episode_length": float("nan"),
+               "error/body_pos": 0.05, "eval/sr": 0.25}
+    first = runner._progress(1, 30, 160, 2.0, None, metrics)
+    assert "eta    -   min" in first and "ep len     -" in first and "nan" not in first
+    assert "tracking reward  4.71" in first and "SR 25 %" in first
+    later = runner._progress(2, 30, 320, 150.0, 90.0, {**metrics, "rollout/episode_length": 12.0})
+    assert "eta    1.5 min" in later and "ep len  12.0" in later

@@ -221,7 +221,11 @@ def _open_npz(path):
         raise MotionFormatError(path, "npz", "empty file (0 bytes)")
     if not zipfile.is_zipfile(path):
         # np.load would try to unpickle it and report "pickled (object) data"
-        raise MotionFormatError(path, "npz", "not an npz archive (no zip structure)")
+        with open(path, "rb") as f:
+            zip_start = f.read(4) == b"PK\x03\x04"
+        raise MotionFormatError(path, "npz", "not a readable npz archive, truncated or corrupt (its zip "
+                                             "directory is missing)" if zip_start else
+                                             "not an npz archive (no zip structure)")
     try:
         with np.load(path, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}

@@ -181,6 +181,7 @@ def load_tree(run_dir, step: int | None = None):
 PORTABLE_VERSION = 1
 PORTABLE_FIELDS = ("params", "opt_state", "normalizer", "curriculum", "key", "update")
 PORTABLE_SHARD_BYTES = 15 * 2**20
+_SHARD_ARRAY_BYTES = PORTABLE_SHARD_BYTES - 2**18   # room for the npz's own headers
 PORTABLE_MANIFEST = "manifest.json"
 
 
@@ -205,9 +206,9 @@ def save_portable(directory, ts: TrainState, meta: dict | None = None) -> list[P
     arrays = [np.asarray(x) for x in jax.device_get(leaves)]
     shards, sizes = [[]], [0]
     for i, a in enumerate(arrays):
-        if a.nbytes > PORTABLE_SHARD_BYTES:
+        if a.nbytes > _SHARD_ARRAY_BYTES:
             raise PortableCheckpointError(f"{names[i]}: {a.nbytes} bytes, more than one shard holds")
-        if sizes[-1] + a.nbytes > PORTABLE_SHARD_BYTES:
+        if sizes[-1] + a.nbytes > _SHARD_ARRAY_BYTES:
             shards.append([])
             sizes.append(0)
         shards[-1].append(i)
