@@ -166,7 +166,8 @@ def test_baseline_config_trains_through_the_cli(name, tiny_expert_runs, tmp_path
     base = train_helpers.tiny_config()
     tiny = {k: base[k] for k in ("num_envs", "unroll_length", "num_minibatches", "update_epochs",
                                  "checkpoint_every", "tensorboard")}
-    args += [f"--config.{k}={v}" for k, v in {**tiny, "num_updates": 1, **extra}.items()]
+    # eval_every=0: the in-training evaluation has tests of its own (test_train.py)
+    args += [f"--config.{k}={v}" for k, v in {**tiny, "num_updates": 1, "eval_every": 0, **extra}.items()]
     out = subprocess.run(args, capture_output=True, text=True, env={**os.environ, "JAX_PLATFORMS": "cpu"},
                          timeout=1200)
     assert out.returncode == 0, out.stderr[-3000:]

@@ -117,12 +117,16 @@ def test_train_cli_smoke_run(tmp_path):
     cmd = [sys.executable, "-m", "telegate_jax.train", "--config", smoke,
            "--config.num_envs=4", "--config.unroll_length=4", "--config.num_minibatches=2",
            "--config.update_epochs=1", "--config.num_updates=2", "--config.tensorboard=True",
-           "--config.checkpoint_every=1", "--config.eval_every=0",
+           "--config.checkpoint_every=1", "--config.eval_every=1", "--config.eval_seeds=1",
+           "--config.env.max_episode_steps=30",
            f"--motions={motions}", f"--run_dir={out}"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1200)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "checkpoint:" in proc.stdout and (out / "checkpoints" / "2").is_dir()
     assert "Waiting for previous save" not in proc.stderr     # orbax's noise stays out of the progress line
+    assert "; SR " in proc.stdout                             # the in-training evaluation ran
+    rows = list(csv.DictReader(open(out / "metrics.csv")))
+    assert [r["eval/sr"] != "nan" for r in rows] == [True, True]
     assert (out / "metrics.csv").is_file() and any((out / "tb").iterdir())
     bad = subprocess.run(cmd[:5] + ["--motions=/nonexistent.csv", f"--run_dir={tmp_path / 'x'}"],
                          capture_output=True, text=True, timeout=600)

@@ -212,6 +212,8 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
         if compiled is not None:
             compiled[key] = update_fn
     eval_every = int(cfg.get("eval_every", 0)) if evaluator is not None else 0
+    if int(ts.update) >= cfg.num_updates:
+        eval_every = 0          # nothing to train, so nothing to evaluate
     if eval_every:
         evaluator.start(ts.params, ts.normalizer)
     start_update = int(ts.update)
