@@ -75,13 +75,14 @@ synth:
 	$(BIN)/python -m telegate_jax.motion contact-sheet runs/synth --out runs/synth/contact_sheet.png
 
 # What a GPU machine without registry access needs (README, GPU machine): the wheels in .whl/
-# and, where $TELEGATE_G1_MOVES points at the G1 Moves clips, the dance clips packed
-# compactly in .gpu_data/dance. Both are ignored by git, so a fresh checkout makes them again.
+# and, where $TELEGATE_G1_MOVES points at the G1 Moves clips, its dance and karate clips
+# (the dance_fight group) packed compactly in .gpu_data/dance_fight. Both are ignored by
+# git, so a fresh checkout makes them again.
 gpu-prep:
 	bash bench/gpu.sh wheels
 	@if [ -n "$$TELEGATE_G1_MOVES" ]; then \
-	  $(BIN)/python bench/pack_motions.py "$$TELEGATE_G1_MOVES/csv" --fps 60 --category dance --out .gpu_data/dance; \
-	else echo "TELEGATE_G1_MOVES not set: no .gpu_data/dance (the synthetic library needs none)"; fi
+	  $(BIN)/python bench/pack_motions.py "$$TELEGATE_G1_MOVES/csv" --fps 60 --group dance_fight --out .gpu_data/dance_fight; \
+	else echo "TELEGATE_G1_MOVES not set: no .gpu_data/dance_fight (the synthetic library needs none)"; fi
 
 clean:
 	rm -rf runs/demo runs/synth runs/pipeline .pytest_cache

@@ -1,12 +1,15 @@
-"""What the expert's networks cost per training update, at several matmul precisions.
+"""What the expert's networks cost per training update, at several matmul precisions and
+with either way of computing the VAE's attention (`nets.vae.ATTENTION`).
 
-    python bench/net_precision.py --precisions float32 BF16_BF16_F32_X3 TF32_TF32_F32_X3 tensorfloat32
+    python bench/net_precision.py --precisions float32 tensorfloat32 BF16_BF16_F32 \
+        --attention einsum broadcast [--recipe fast|paper]
 
-Times, on the paper's shapes (32768 envs x 20 steps, 4 epochs x 32 minibatches of 20480):
-  * one SGD step (PPO + VAE loss, gradient, Adam) on a minibatch -> x 128 per update;
-  * the rollout's forwards (VAE encoder + actor sampling + 2 critic values) at 32768 envs
-    -> x 20 per update;
-and the gradient's relative error against the float32 one (same inputs, same params).
+Times, on a recipe's shapes (fast: 8192 envs x 24 steps, 5 epochs x 4 minibatches of
+49152; paper: 32768 envs x 20 steps, 4 epochs x 32 minibatches of 20480):
+  * one SGD step (PPO + VAE loss, gradient, Adam) on a minibatch -> x epochs*minibatches;
+  * the rollout's forwards (VAE encoder + actor sampling + 2 critic values) at all envs
+    -> x unroll_length per update;
+and the gradient's relative error against the first variant's (same inputs, same params).
 The env itself is not run: random observations cost the networks what real ones do.
 Compare the per-update sum with the env's own time per update (envs.bench) to see what
 bounds the training/env ratio.
@@ -56,8 +59,22 @@ def _time(fn, args, repeats):
     return out, compile_s, float(np.median(times))
 
 
+SHAPES = {  # recipe -> (minibatch, rollout envs, SGD steps per update, unroll length)
+    "fast": (8192 * 24 // 4, 8192, 5 * 4, 24),
+    "paper": (32768 * 20 // 32, 32768, 4 * 32, 20),
+}
+
+
+def with_attention(agent, attention):
+    from telegate_jax.nets import vae as vae_lib
+
+    agent.vae = vae_lib.VAE(encoder=vae_lib.Encoder(attention=attention),
+                            decoder=vae_lib.Decoder(attention=attention))
+    return agent
+
+
 def measure(precisions, minibatch=20480, rollout_envs=32768, repeats=10, steps_per_update=128,
-            unroll=20, backend=None):
+            unroll=20, backend=None, attentions=("einsum",)):
     from telegate_jax.ppo import train
     from telegate_jax.stages import expert
 
@@ -74,8 +91,11 @@ def measure(precisions, minibatch=20480, rollout_envs=32768, repeats=10, steps_p
     opt_state = optimizer.init(params)
 
     rows, ref_grads = [], None
-    for precision in precisions:  # the first is the reference for the gradient error
-        def sgd(p, o, b, _prec=precision):
+    variants = [(prec, att) for att in attentions for prec in precisions]
+    for precision, attention in variants:  # the first is the reference for the gradient error
+        variant = with_attention(expert.make_agent(cfg), attention)
+
+        def sgd(p, o, b, _prec=precision, agent=variant):
             c = cfg.copy_and_resolve_references()
             c.net_precision = _prec
             with train.net_precision(c, backend):
@@ -84,7 +104,7 @@ def measure(precisions, minibatch=20480, rollout_envs=32768, repeats=10, steps_p
             updates, o = optimizer.update(g, o, p)
             return loss, g, jax.tree_util.tree_map(jnp.add, p, updates), o
 
-        def forwards(p, ob, ks, _prec=precision):
+        def forwards(p, ob, ks, _prec=precision, agent=variant):
             c = cfg.copy_and_resolve_references()
             c.net_precision = _prec
             with train.net_precision(c, backend):
@@ -96,14 +116,16 @@ def measure(precisions, minibatch=20480, rollout_envs=32768, repeats=10, steps_p
                                                           repeats)
             _, fwd_compile, fwd_s = _time(jax.jit(forwards), (params, roll_obs, roll_keys), repeats)
         except Exception as e:  # noqa: BLE001 -- e.g. an algorithm this backend lacks: report it
-            rows.append({"precision": precision, "error": f"{type(e).__name__}: {str(e)[:300]}"})
+            rows.append({"precision": precision, "attention": attention,
+                         "error": f"{type(e).__name__}: {str(e)[:300]}"})
             print(json.dumps(rows[-1]), flush=True)
             continue
         flat = jnp.concatenate([x.ravel() for x in jax.tree_util.tree_leaves(grads)])
         if ref_grads is None:
             ref_grads, ref_loss = flat, loss
         rel = float(jnp.linalg.norm(flat - ref_grads) / jnp.linalg.norm(ref_grads))
-        rows.append({"precision": precision, "sgd_step_ms": 1e3 * sgd_s, "rollout_fwd_ms": 1e3 * fwd_s,
+        rows.append({"precision": precision, "attention": attention,
+                     "sgd_step_ms": 1e3 * sgd_s, "rollout_fwd_ms": 1e3 * fwd_s,
                      "per_update_s": steps_per_update * sgd_s + unroll * fwd_s,
                      "learning_s": steps_per_update * sgd_s, "forwards_s": unroll * fwd_s,
                      "compile_s": sgd_compile + fwd_compile,
@@ -117,8 +139,10 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--precisions", nargs="+",
                    default=["float32", "BF16_BF16_F32_X3", "TF32_TF32_F32_X3", "tensorfloat32"])
-    p.add_argument("--minibatch", type=int, default=20480)
-    p.add_argument("--rollout-envs", type=int, default=32768)
+    p.add_argument("--attention", nargs="+", default=["einsum"], help="nets.vae.ATTENTION names")
+    p.add_argument("--recipe", choices=sorted(SHAPES), default="fast", help="the update's shapes")
+    p.add_argument("--minibatch", type=int, help="override the recipe's minibatch")
+    p.add_argument("--rollout-envs", type=int, help="override the recipe's env count")
     p.add_argument("--repeats", type=int, default=10)
     p.add_argument("--json")
     args = p.parse_args(argv)
@@ -126,16 +150,20 @@ def main(argv=None):
 
     jax_cache.enable()
     print(f"device: {jax.devices()[0].device_kind}", flush=True)
-    rows = measure(args.precisions, args.minibatch, args.rollout_envs, args.repeats)
-    print(f"\n{'precision':<18} {'sgd step':>9} {'fwd step':>8} {'learn/upd':>9} {'fwd/upd':>8} "
-          f"{'total/upd':>9} {'grad err':>9}")
+    minibatch, envs, steps, unroll = SHAPES[args.recipe]
+    rows = measure(args.precisions, args.minibatch or minibatch, args.rollout_envs or envs,
+                   args.repeats, steps, unroll, attentions=args.attention)
+    print(f"\n{args.recipe} recipe shapes: minibatch {args.minibatch or minibatch}, "
+          f"{args.rollout_envs or envs} envs, {steps} SGD steps and {unroll} rollout steps per update")
+    print(f"{'precision':<18} {'attention':<10} {'sgd step':>9} {'fwd step':>8} {'learn/upd':>9} "
+          f"{'fwd/upd':>8} {'total/upd':>9} {'grad err':>9}")
     for r in rows:
         if "error" in r:
-            print(f"{r['precision']:<18} {r['error']}")
+            print(f"{r['precision']:<18} {r['attention']:<10} {r['error']}")
             continue
-        print(f"{r['precision']:<18} {r['sgd_step_ms']:7.1f}ms {r['rollout_fwd_ms']:6.1f}ms "
-              f"{r['learning_s']:8.2f}s {r['forwards_s']:7.2f}s {r['per_update_s']:8.2f}s "
-              f"{r['grad_rel_err_vs_first']:9.1e}")
+        print(f"{r['precision']:<18} {r['attention']:<10} {r['sgd_step_ms']:7.1f}ms "
+              f"{r['rollout_fwd_ms']:6.1f}ms {r['learning_s']:8.2f}s {r['forwards_s']:7.2f}s "
+              f"{r['per_update_s']:8.2f}s {r['grad_rel_err_vs_first']:9.1e}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"device": jax.devices()[0].device_kind, "rows": rows}, f, indent=2)

@@ -1,12 +1,13 @@
 """Pack motion clips compactly for the GPU machine (the working tree travels with <= 64 MiB).
 
-    python bench/pack_motions.py $TELEGATE_G1_MOVES/csv --fps 60 --category dance \
-        --out .gpu_data/dance
+    python bench/pack_motions.py $TELEGATE_G1_MOVES/csv --fps 60 --group dance_fight \
+        --out .gpu_data/dance_fight
 
 Each clip becomes a holosoma-layout npz: `qpos` (T, 36: root xyz, root quaternion w x y z,
 29 joints) as float32 at the source frame rate, and `fps` (~0.1 MB per minute instead of
 ~1 MB for the 50 Hz npz with FK bodies). The readers resample and recompute FK there.
-`--category` keeps the clips that the file-name rules put in that category.
+`--category` keeps the clips that the file-name rules put in that category, `--group` those
+of an expert group's categories (dance_fight: dance and martial_arts).
 """
 
 from __future__ import annotations
@@ -16,14 +17,20 @@ from pathlib import Path
 
 import numpy as np
 
+from telegate_jax import robot
 from telegate_jax.motion import formats, library
 
 
-def pack(paths, out: Path, *, fps=None, category=None) -> list[Path]:
+def pack(paths, out: Path, *, fps=None, category=None, group=None) -> list[Path]:
+    if group is not None:
+        robot.group_index(group)  # a clear error for an unknown group
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for path in formats.list_motion_files(paths):
-        if category and library.category_from_name(path.stem) != category:
+        clip_category = library.category_from_name(path.stem)
+        if category and clip_category != category:
+            continue
+        if group and robot.GROUP_OF_CATEGORY.get(clip_category) != group:
             continue
         _, clip_fps, root_pos, root_quat, joint_pos = formats.read_arrays(path, fps=fps)
         qpos = np.concatenate([root_pos, root_quat, joint_pos], axis=1).astype(np.float32)
@@ -31,7 +38,8 @@ def pack(paths, out: Path, *, fps=None, category=None) -> list[Path]:
         np.savez_compressed(target, qpos=qpos, fps=np.float32(clip_fps))
         written.append(target)
     if not written:
-        raise SystemExit(f"no clip{' of category ' + category if category else ''} in {paths}")
+        wanted = f" of category {category}" if category else f" of group {group}" if group else ""
+        raise SystemExit(f"no clip{wanted} in {paths}")
     return written
 
 
@@ -41,8 +49,9 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--fps", type=float, help="frame rate of CSV input without a sidecar")
     ap.add_argument("--category", help="keep only this category (file-name rules)")
+    ap.add_argument("--group", help="keep only the categories of this expert group")
     args = ap.parse_args(argv)
-    written = pack(args.paths, args.out, fps=args.fps, category=args.category)
+    written = pack(args.paths, args.out, fps=args.fps, category=args.category, group=args.group)
     size = sum(p.stat().st_size for p in written) / 2**20
     print(f"wrote {len(written)} clips ({size:.1f} MiB) to {args.out}")
 

@@ -1,4 +1,7 @@
-"""Expert for the dance_fight group: the paper's hyperparameters, 32768 envs (a GPU run)."""
+"""Expert for the dance_fight group (dance and martial arts clips), default (fast) recipe.
+
+G1 Moves' 47 dance and karate clips: `make gpu-prep` packs them into .gpu_data/dance_fight;
+`--motions .gpu_data/dance_fight` (or the CSV folder) trains on them. A GPU run."""
 
 from telegate_jax.stages.expert import expert_config
 

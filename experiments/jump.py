@@ -1,4 +1,6 @@
-"""Expert for the jump group: the paper's hyperparameters, 32768 envs (a GPU run)."""
+"""Expert for the jump group, default (fast) recipe: 8192 envs (a GPU run).
+
+`--config.recipe=paper` gives the paper's appendix settings (32768 envs; stages/recipes.py)."""
 
 from telegate_jax.stages.expert import expert_config
 

@@ -30,3 +30,35 @@ def test_the_stage_table_knows_every_stage_once():
     assert sorted(runs.AGENT_FACTORIES) == ["dagger", "expert", "gate", "moe"]
     with pytest.raises(ValueError, match="unknown stage 'nope'"):
         runs.make_agent(train_helpers.tiny_config(stage="nope"))
+
+
+def test_broadcast_attention_computes_the_einsum_attention():
+    """nets.vae.broadcast_attention against flax's dot_product_attention: same params, same
+    outputs and gradients (up to float rounding), so either can run the VAE."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from telegate_jax.nets import vae as vae_lib
+
+    hist = jax.random.normal(jax.random.PRNGKey(0), (16, 5, 70))
+    eps = jax.random.normal(jax.random.PRNGKey(1), (16, vae_lib.LATENT_DIM))
+    einsum = vae_lib.VAE()
+    broadcast = vae_lib.VAE(encoder=vae_lib.Encoder(attention="broadcast"),
+                            decoder=vae_lib.Decoder(attention="broadcast"))
+    params = einsum.init(jax.random.PRNGKey(2), hist, eps)
+    for a, b in zip(einsum.apply(params, hist, eps), broadcast.apply(params, hist, eps)):
+        np.testing.assert_allclose(a, b, atol=2e-5, rtol=1e-5)
+
+    def loss(module):
+        def f(p):
+            mu, log_sigma, _, recon = module.apply(p, hist, eps)
+            return jnp.mean(recon**2) + jnp.mean(vae_lib.kl_divergence(mu, log_sigma))
+        return f
+
+    flat = lambda t: jnp.concatenate([x.ravel() for x in jax.tree_util.tree_leaves(t)])  # noqa: E731
+    g_einsum, g_broadcast = flat(jax.grad(loss(einsum))(params)), flat(jax.grad(loss(broadcast))(params))
+    assert float(jnp.linalg.norm(g_einsum)) > 0
+    assert float(jnp.linalg.norm(g_einsum - g_broadcast) / jnp.linalg.norm(g_einsum)) < 1e-5
+    with pytest.raises(ValueError):
+        vae_lib.broadcast_attention(hist, hist, hist, mask=jnp.ones((16, 5, 5), bool))

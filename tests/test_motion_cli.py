@@ -65,6 +65,8 @@ def test_packed_clips_read_back_as_the_source(g1_moves, tmp_path):
     sources = [g1_moves / "csv" / "M_ShortMove14.csv", g1_moves / "csv" / "J_ShortDance16_JazzWalk.csv"]
     written = bench_module("pack_motions").pack(sources, tmp_path, fps=60, category="dance")
     assert [p.name for p in written] == ["J_ShortDance16_JazzWalk.npz"]  # karate left out
+    group = bench_module("pack_motions").pack(sources, tmp_path / "g", fps=60, group="dance_fight")
+    assert [p.name for p in group] == ["M_ShortMove14.npz", "J_ShortDance16_JazzWalk.npz"]
     packed, source = formats.load_clip(written[0]), formats.load_clip(sources[1], fps=60)
     assert packed.fps == source.fps and packed.body_pos_w.shape == source.body_pos_w.shape
     np.testing.assert_allclose(packed.body_pos_w, source.body_pos_w, atol=1e-5)

@@ -25,15 +25,33 @@ LATENT_DIM = 32
 LOG_SIGMA_MIN, LOG_SIGMA_MAX = -5.0, 2.0
 
 
+def broadcast_attention(query, key, value, bias=None, mask=None, **_):
+    """Softmax attention as flax's `dot_product_attention` computes it (no mask, no dropout),
+    with the two token contractions written as broadcast products and sums: over 3-6 tokens
+    they are ~0.1 % of the layer's FLOPs, and as elementwise work XLA can fuse them instead
+    of launching batched 6 x 32 x 6 matmuls. (..., q, h, d), (..., k, h, d) -> (..., q, h, d)."""
+    if bias is not None or mask is not None:
+        raise ValueError("broadcast_attention takes no bias or mask")
+    query = query / jnp.sqrt(query.shape[-1]).astype(query.dtype)
+    scores = jnp.sum(query[..., :, None, :, :] * key[..., None, :, :, :], axis=-1)  # (..., q, k, h)
+    weights = jax.nn.softmax(scores, axis=-2)
+    return jnp.sum(weights[..., None] * value[..., None, :, :, :], axis=-3)
+
+
+ATTENTION = {"einsum": nn.dot_product_attention, "broadcast": broadcast_attention}
+
+
 class TransformerLayer(nn.Module):
     d_model: int = 256
     num_heads: int = 8
     ff_dim: int = 512
+    attention: str = "einsum"  # ATTENTION: the same function, two ways to compute it
 
     @nn.compact
     def __call__(self, x):
         h = nn.LayerNorm()(x)
-        x = x + nn.MultiHeadDotProductAttention(num_heads=self.num_heads, qkv_features=self.d_model)(h, h)
+        x = x + nn.MultiHeadDotProductAttention(num_heads=self.num_heads, qkv_features=self.d_model,
+                                                attention_fn=ATTENTION[self.attention])(h, h)
         h = nn.LayerNorm()(x)
         h = nn.Dense(self.d_model)(nn.gelu(nn.Dense(self.ff_dim)(h)))
         return x + h
@@ -45,6 +63,7 @@ class Encoder(nn.Module):
     ff_dim: int = 512
     num_layers: int = 3
     latent_dim: int = LATENT_DIM
+    attention: str = "einsum"
 
     @nn.compact
     def __call__(self, history):  # (..., 5, 70)
@@ -55,7 +74,7 @@ class Encoder(nn.Module):
         pos = self.param("pos", nn.initializers.normal(0.02), x.shape[-2:])
         x = x + pos
         for _ in range(self.num_layers):
-            x = TransformerLayer(self.d_model, self.num_heads, self.ff_dim)(x)
+            x = TransformerLayer(self.d_model, self.num_heads, self.ff_dim, self.attention)(x)
         h = nn.LayerNorm()(x[..., 0, :])
         h = nn.relu(nn.Dense(self.d_model)(h))
         mu = nn.Dense(self.latent_dim)(h)
@@ -71,6 +90,7 @@ class Decoder(nn.Module):
     num_layers: int = 3
     num_future: int = 3
     frame_dim: int = 70
+    attention: str = "einsum"
 
     @nn.compact
     def __call__(self, z):  # (..., 32)
@@ -79,7 +99,7 @@ class Decoder(nn.Module):
         x = x.reshape(z.shape[:-1] + (self.num_future, self.d_model))
         x = x + self.param("pos", nn.initializers.normal(0.02), (self.num_future, self.d_model))
         for _ in range(self.num_layers):
-            x = TransformerLayer(self.d_model, self.num_heads, self.ff_dim)(x)
+            x = TransformerLayer(self.d_model, self.num_heads, self.ff_dim, self.attention)(x)
         return nn.Dense(self.frame_dim)(nn.LayerNorm()(x))
 
 
