@@ -62,3 +62,9 @@ def test_broadcast_attention_computes_the_einsum_attention():
     assert float(jnp.linalg.norm(g_einsum - g_broadcast) / jnp.linalg.norm(g_einsum)) < 1e-5
     with pytest.raises(ValueError):
         vae_lib.broadcast_attention(hist, hist, hist, mask=jnp.ones((16, 5, 5), bool))
+    cfg = expert.expert_config()
+    cfg.vae_attention = "broadcast"
+    assert expert.make_agent(cfg).vae.encoder.attention == "broadcast"
+    cfg.vae_attention = "flash"
+    with pytest.raises(ValueError, match="vae_attention 'flash'"):
+        expert.make_agent(cfg)

@@ -71,19 +71,14 @@ class MoEAgent(expert_lib.ExpertAgent):
                               init_std=kw.get("init_std", 0.3))
 
 
-def _expert_kwargs(cfg):
-    return dict(alpha=cfg.env.alpha, init_std=cfg.init_std, use_vae=cfg.use_vae,
-                recon_weight=cfg.recon_weight, kl_weight=cfg.kl_weight)
-
-
 def make_dagger(cfg) -> DaggerAgent:
     oracle = cfg.copy_and_resolve_references()
     oracle.gate_mode = "oracle"
-    return DaggerAgent(gate_lib.make_agent(oracle), **_expert_kwargs(cfg))
+    return DaggerAgent(gate_lib.make_agent(oracle), **expert_lib.agent_kwargs(cfg))
 
 
 def make_moe(cfg) -> MoEAgent:
-    return MoEAgent(cfg.get("num_experts", 4), **_expert_kwargs(cfg))
+    return MoEAgent(cfg.get("num_experts", 4), **expert_lib.agent_kwargs(cfg))
 
 
 AGENT_FACTORIES = {"dagger": make_dagger, "moe": make_moe}
