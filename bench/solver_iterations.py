@@ -16,9 +16,10 @@ its initial value), so this script wraps `mjx._src.solver.solve` while tracing a
 the count of the outer Newton loop in `data._impl.solver_niter` (line-search iterations
 are not counted). The counts depend on the numbers, not on the device (float32 rounding
 aside), so a CPU can answer the question; the batch maximum grows with the batch size.
-On the 2-core dev CPU, batches of 64 envs or more hung (0 % CPU) with XLA's default
-multi-threaded Eigen; with `XLA_FLAGS="--xla_cpu_multi_thread_eigen=false
-intra_op_parallelism_threads=1"` 512 envs ran and 4096 still hung (cause not established).
+(Batches of 64+ envs used to hang on the CPU: XLA:CPU's concurrency-optimised scheduler
+deadlocked on batched Cholesky factorisations; importing telegate_jax turns it off.)
+The env config's `solver_iterations` caps the loop; `bench/solver_quality.py` checks what
+a cap does to tracking.
 """
 
 from __future__ import annotations

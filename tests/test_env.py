@@ -299,3 +299,14 @@ def test_standing_still_on_the_reference_gives_high_tracking_reward(env, lib, ji
     track = sum(np.asarray(s.metrics["reward/" + k]) for k in rewards.TRACKING_TERMS)
     best = sum(getattr(rewards.RewardWeights(), k) for k in rewards.TRACKING_TERMS)
     assert (track > 0.5 * best).all(), track / best
+
+
+def test_solver_iterations_caps_the_mjx_solver():
+    assert TrackingEnv(default_config()).model.opt.iterations == 4   # the scene's
+    cfg = default_config()
+    cfg.solver_iterations = 3
+    env3 = TrackingEnv(cfg)
+    assert env3.model.opt.iterations == 3 and env3.mj_model.opt.iterations == 3
+    cfg.solver_iterations = -1
+    with pytest.raises(ValueError, match="solver_iterations -1"):
+        TrackingEnv(cfg)

@@ -79,3 +79,20 @@ def test_failure_rule_matches_the_env_rule_on_simple_poses():
     nan = pos.copy()
     nan[3, 1] = np.nan
     assert loop.failed(nan, quat, pos, quat)
+
+
+def test_the_simulator_takes_the_solver_cap_the_policy_was_trained_under():
+    meta = json.loads((MODEL / deploy.JSON_NAME).read_text())
+    assert loop.Simulator(meta).model.opt.iterations == 4        # the scene's own
+    meta["control"]["solver_iterations"] = 3
+    assert loop.Simulator(meta).model.opt.iterations == 3
+
+
+def test_solver_quality_bench_replays_under_each_cap(capsys):
+    """bench/solver_quality.py: one row per cap, the shipped expert tracking unseen clips."""
+    from conftest import bench_module
+
+    assert bench_module("solver_quality").main(["--minutes", "0.2", "--caps", "4", "3"]) == 0
+    rows = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith(("| 4 |", "| 3 |"))]
+    assert len(rows) == 2
+    assert all(float(r.split("|")[2]) < 80.0 for r in rows), rows   # mm: both still track

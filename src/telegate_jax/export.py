@@ -12,11 +12,12 @@ Writes two files into `--out` (refused if it is not empty, unless `--force`):
   and for a gated run `gate/dense{i}/{kernel,bias}`. No critic, no decoder, no log sigma.
 - `policy.json`: format and version, kind ("expert" or "gate"), the robot (joint order,
   default pose, limits, kp/kd, torque limits), control (dt, physics dt, substeps, alpha,
-  low-pass cutoff), the observation layout with offsets, history/future frame offsets,
-  per-expert group and normaliser statistics (mean, std = sqrt(m2/count + 1e-4), count),
-  the gate's normaliser, the network sizes, and where it came from (run folder name and
-  step, never an absolute path). Constants that live in jax-importing modules are copied
-  here so the runtime needs neither jax nor those modules.
+  low-pass cutoff; the solver's iteration cap when training set one), the observation
+  layout with offsets, history/future frame offsets, per-expert group and normaliser
+  statistics (mean, std = sqrt(m2/count + 1e-4), count), the gate's normaliser, the
+  network sizes, and where it came from (run folder name and step, never an absolute
+  path). Constants that live in jax-importing modules are copied here so the runtime
+  needs neither jax nor those modules.
 
 Runs with the expert structure export as one expert (stage expert, and the DAgger
 student); gated runs ("top1", the paper's gate, and "top2") as K experts + the gate. The
@@ -164,7 +165,8 @@ def _hidden(arrays, prefix):
 
 
 def build_export(experts: list[dict], *, gate: dict | None = None, alpha: float = 1.0,
-                 profile=(0.002, 10), source: dict | None = None, termination: dict | None = None):
+                 profile=(0.002, 10), source: dict | None = None, termination: dict | None = None,
+                 solver_iterations: int = 0):
     """(arrays, meta) of an export. `experts`: dicts with actor, vae (or None), norm
     ({"proprio", "ref"}), group; `gate`: {"params": Gate params, "norm": {...}, "mode"};
     `termination`: the env's failure thresholds {"body_threshold", "shoulder_threshold"}
@@ -217,6 +219,7 @@ def build_export(experts: list[dict], *, gate: dict | None = None, alpha: float 
                                 "shoulder's height is more than shoulder_threshold (m) off"},
         "control": {"dt": robot.CONTROL_DT, "physics_dt": physics_dt, "substeps": substeps,
                     "alpha": float(alpha),
+                    **({"solver_iterations": int(solver_iterations)} if solver_iterations else {}),
                     "lowpass_hz": LOWPASS_HZ,
                     "target": "clip(q_ref + alpha * action, joint_limits)",
                     "pd": "clip(kp (q_target - q) - kd qd, -torque_limits, torque_limits)"},
@@ -307,7 +310,8 @@ def export_run(run_dir, out, *, step=None, force=False) -> Path:
                    "shoulder_threshold": float(env.get("shoulder_threshold", 0.3))}
     arrays, meta = build_export(experts, gate=gate, alpha=float(env.alpha),
                                 profile=PROFILES[env.get("profile", "default")], source=source,
-                                termination=termination)
+                                termination=termination,
+                                solver_iterations=int(env.get("solver_iterations", 0)))
     return write_export(out, arrays, meta, force=force)
 
 

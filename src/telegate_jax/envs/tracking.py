@@ -52,6 +52,10 @@ CRITIC_DIM = (observations.PROPRIO_DIM + observations.REF_DIM
 def default_config() -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict()
     c.profile = "default"
+    # > 0: cap MJX's Newton solver at this many iterations (0: the scene's 4). Under vmap the
+    # solver runs until the batch's slowest env converged, so a diverse batch pays the cap;
+    # 3 kept the shipped walk_run expert's tracking, 2 did not (bench/solver_quality.py).
+    c.solver_iterations = 0
     c.alpha = 1.0
     c.max_episode_steps = 500
     c.noise_scale = 1.0          # 0: noise-free observations
@@ -129,6 +133,11 @@ class TrackingEnv:
         self.max_episode_steps = int(self.config.max_episode_steps)
         mj_model = mujoco.MjModel.from_xml_path(str(robot.scene_xml()))
         mj_model.opt.timestep = self.physics_dt
+        iterations = int(self.config.get("solver_iterations", 0))
+        if iterations < 0:
+            raise ValueError(f"solver_iterations {iterations}: expected 0 (the scene's) or a positive cap")
+        if iterations:
+            mj_model.opt.iterations = iterations
         self.mj_model = mj_model
         self.model = mjx.put_model(mj_model)
         mj_data = mujoco.MjData(mj_model)

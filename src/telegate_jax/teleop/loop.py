@@ -64,6 +64,8 @@ class Simulator:
         self.model = mujoco.MjModel.from_xml_path(str(xml or robot.scene_xml()))
         ctrl = meta["control"]
         self.model.opt.timestep = float(ctrl["physics_dt"])
+        if ctrl.get("solver_iterations"):  # the cap the policy was trained under
+            self.model.opt.iterations = int(ctrl["solver_iterations"])
         self.substeps = int(ctrl["substeps"])
         self.data = mujoco.MjData(self.model)
         r = meta["robot"]
