@@ -7,6 +7,9 @@ shared by the tests; a second seed and a rerun of the first check determinism.
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +18,7 @@ import pytest
 from telegate_jax import robot
 from telegate_jax.motion import checks, formats
 from telegate_jax.motion.synth import CATEGORY_MINUTES, category_seconds, generate_library
+from telegate_jax.motion.synth.library import _available_cpus
 
 MINUTES = 1.0
 
@@ -172,3 +176,13 @@ def test_workers_are_not_forked_from_a_jax_process(tmp_path):
         generate_library(tmp_path, minutes=0.2, seed=0, categories=("walk",), workers=2)
     assert not [w for w in caught if "os.fork" in str(w.message)]
     assert list(tmp_path.glob("walk_*.npz"))
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="needs Linux CPU affinity")
+def test_default_workers_follow_the_cpus_this_process_may_use():
+    """One worker per CPU the process may run on (a container's limit, not the host's)."""
+    code = ("import os; os.sched_setaffinity(0, {min(os.sched_getaffinity(0))}); "
+            "from telegate_jax.motion.synth.library import _available_cpus; print(_available_cpus())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "1"
+    assert _available_cpus() == len(os.sched_getaffinity(0))

@@ -98,8 +98,8 @@ def main(argv):
                              warn=lambda line: print(line, file=sys.stderr))
         print(f"motions: {lib.num_clips} clips, {lib.num_segments} segments, "
               f"{lib.num_frames / lib.fps / 60:.1f} min; recipe {cfg.get('recipe', '-')}, "
-              f"{cfg.num_envs} envs x {cfg.unroll_length} steps, profile {cfg.env.profile}",
-              file=sys.stderr)
+              f"{cfg.num_envs} envs x {cfg.unroll_length} steps, profile {cfg.env.profile} "
+              f"({time.time() - STARTED_AT:.0f} s after start)", file=sys.stderr)
         if cfg.get("experts", ""):  # gate, top-2, oracle, DAgger: frozen expert runs
             gate.resolve_config(cfg, note=lambda line: print(line, file=sys.stderr))
         env = TrackingEnv(cfg.env)

@@ -139,6 +139,14 @@ def _jsonable(x):
     return x
 
 
+def _available_cpus() -> int:
+    """CPUs this process may run on (a container's or taskset's limit, not the host's)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
 def generate_library(out_dir, minutes: float = 6.0, seed: int = 0, categories=None,
                      overwrite: bool = False, progress=None, workers: int | None = None) -> dict:
     """Write the synthetic G1 motion library to `out_dir`; returns the manifest dict.
@@ -146,7 +154,8 @@ def generate_library(out_dir, minutes: float = 6.0, seed: int = 0, categories=No
     minutes: total length, split over the categories by the paper's shares
         (`CATEGORY_MINUTES`); `categories` restricts the mix (shares kept, total kept).
     progress: optional callable(done, total, name) called as clips finish.
-    workers: processes (default min(2, cpu count)); results do not depend on it.
+    workers: processes (default: one per available CPU, at most one per clip; ~0.1 GB
+        each); results do not depend on it.
     """
     if minutes <= 0:
         raise ValueError(f"minutes must be positive, got {minutes}")
@@ -159,7 +168,7 @@ def generate_library(out_dir, minutes: float = 6.0, seed: int = 0, categories=No
         lo = max(CLIP_SECONDS[0], MIN_SECONDS.get(cat, 0.0))
         for i, secs in enumerate(clip_lengths(total, rng, lo, CLIP_SECONDS[1])):
             jobs.append((cat, int(seed), i, secs, str(out_dir / f"{cat}_{i:03d}.npz"), overwrite))
-    workers = min(2, os.cpu_count() or 1) if workers is None else max(1, int(workers))
+    workers = min(_available_cpus(), len(jobs)) if workers is None else max(1, int(workers))
     # longest first, so the last job to finish is a short one
     order = sorted(range(len(jobs)), key=lambda k: -jobs[k][3])
     results = [None] * len(jobs)
