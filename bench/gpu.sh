@@ -28,8 +28,9 @@
 #                             fast) at ENVS (default "4096 8192 16384 32768"), one process
 #   bench/gpu.sh netbench     the networks' cost per update at each matmul precision
 #                             (bench/net_precision.py: PRECISIONS, MICRO_ARGS)
-#   bench/gpu.sh solvercap    the env step at the solver's scene cap (4) and at 3, side by
-#                             side (bench/solver_cap_rate.py; ENVS default 8192, MOTIONS)
+#   bench/gpu.sh solvercap    the env step under Newton and line-search caps, side by side
+#                             (bench/solver_cap_rate.py; VARIANTS "N:L ...", ENVS default
+#                             8192, MOTIONS)
 #
 # The machine keeps runs/ (the runs, the synthetic library in runs/data and the compilation
 # cache in runs/jaxcache) between back-to-back calls; a fresh machine starts from nothing.
@@ -119,7 +120,7 @@ case "${1:-}" in
     ;;
   solvercap)
     python bench/solver_cap_rate.py --num-envs "${ENVS:-8192}" --steps "${STEPS:-48}" \
-        $(motions_flag) 2>&1 | grep -v Warning | tee "$OUT/solver_cap_rate.log"
+        ${VARIANTS:+--variants $VARIANTS} $(motions_flag) 2>&1 | grep -v Warning | tee "$OUT/solver_cap_rate.log"
     ;;
   *)
     sed -n '2,/^[^#]/p' "$0" | grep '^#' >&2

@@ -1,7 +1,10 @@
-"""Env step rate with MJX's Newton solver at the scene's cap (4) and at a cap of 3, side by
-side in one process, twice (the second pass hits the compile cache).
+"""Env step rate under solver caps, side by side in one process, twice (the second pass
+hits the compile cache). A variant N:L caps MJX's Newton iterations at N and the line
+search inside each at L (0: the scene's 4 and 8); the default compares the scene with
+Newton 3, line search 4 and 2, and both cut together.
 
-    python bench/solver_cap_rate.py [--num-envs 64] [--steps 40] [--profile fast] [--motions PATH]
+    python bench/solver_cap_rate.py [--num-envs 64] [--steps 40] [--profile fast]
+        [--variants 0:0 3:0 0:4 0:2 3:2] [--motions PATH]
 
 Measures; asserts nothing. `bench/solver_quality.py` has the tracking side.
 """
@@ -13,13 +16,22 @@ import argparse
 from telegate_jax import jax_cache
 
 
+def _variant(text):
+    try:
+        newton, ls = (int(v) for v in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NEWTON:LINESEARCH, e.g. 3:2") from None
+    return newton, ls
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python bench/solver_cap_rate.py", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--steps", type=int, default=40)
     p.add_argument("--profile", default="fast")
-    p.add_argument("--caps", type=int, nargs="+", default=[0, 3], help="0: the scene's")
+    p.add_argument("--variants", nargs="+", default=["0:0", "3:0", "0:4", "0:2", "3:2"],
+                   type=_variant, help="NEWTON:LINESEARCH caps, 0: the scene's")
     p.add_argument("--motions", default=None, help="motion files/folder/library (default: synthetic)")
     args = p.parse_args(argv)
     jax_cache.enable()
@@ -32,12 +44,13 @@ def main(argv=None) -> int:
     lib = (library.load_motions([args.motions]) if args.motions else library.default_library()).to_device()
     print(f"device {jax.devices()[0].device_kind}; {args.num_envs} envs, profile {args.profile}")
     for _ in range(2):
-        for cap in args.caps:
+        for newton, ls in args.variants:
             cfg = default_config()
-            cfg.profile, cfg.solver_iterations = args.profile, cap
-            rate, compile_s, _ = bench.bench_env(TrackingEnv(cfg), lib, args.num_envs, args.steps)
-            print(f"cap {cap or 'scene (4)'}: env {rate:,.0f} env steps/s (compile {compile_s:.1f} s)",
-                  flush=True)
+            cfg.profile, cfg.solver_iterations, cfg.solver_ls_iterations = args.profile, newton, ls
+            env = TrackingEnv(cfg)
+            rate, compile_s, _ = bench.bench_env(env, lib, args.num_envs, args.steps)
+            print(f"newton {env.mj_model.opt.iterations} line search {env.mj_model.opt.ls_iterations}: "
+                  f"env {rate:,.0f} env steps/s (compile {compile_s:.1f} s)", flush=True)
     return 0
 
 

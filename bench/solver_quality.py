@@ -1,13 +1,18 @@
-"""Does a smaller Newton iteration cap hurt tracking? The shipped walk_run expert replays
-synthetic walks and runs it never saw in the numpy teleop loop (CPU MuJoCo, the export's
-physics step and PD law) with `opt.iterations` capped at each value.
+"""Does a smaller solver cap hurt tracking? The shipped walk_run expert replays synthetic
+walks and runs it never saw in the numpy teleop loop (CPU MuJoCo, the export's physics
+step and PD law) with `opt.iterations` (Newton) capped at each of `--caps`, then with
+`opt.ls_iterations` (the line search inside each Newton iteration) capped at each of
+`--ls-caps` under the scene's Newton cap.
 
-    python bench/solver_quality.py [--caps 4 3 2 1] [--minutes 1.0] [--seed 7] [--json FILE]
+    python bench/solver_quality.py [--caps 4 3 2 1] [--ls-caps 8 4 2] [--minutes 1.0]
+        [--seed 7] [--json FILE]
 
 Why: under `vmap`, MJX's solver loop runs until the slowest env of the batch converged,
 so per-env randomised models pay the cap (4) where identical robots stop after ~2
 (`bench/solver_iterations.py`); a smaller cap is that cost's cheapest cure if tracking
-holds. This measures the tracking side only (mean tracked-body error, failures by the
+holds. The line search is a fixed-length scan whose every step runs under `vmap` (its
+`cond` becomes a select), so a batch always pays `ls_iterations` of them per Newton
+iteration. This measures the tracking side only (mean tracked-body error, failures by the
 env's rule); the speed side is a GPU measurement. It asserts nothing.
 """
 
@@ -29,14 +34,18 @@ from telegate_jax.teleop import loop, source
 MODEL = Path(__file__).resolve().parents[1] / "models" / "walk_run"
 
 
-def replay(policy, clip, cap: int) -> dict:
+def replay(policy, clip, cap: int, ls_cap: int | None = None) -> dict:
+    """One clip with the Newton cap `cap` and the line-search cap `ls_cap` (None: the scene's)."""
     src = source.FileSource(clip.root_pos, clip.root_quat, clip.joint_pos, clip.fps, clip.name)
     teleop = loop.TeleopLoop(policy, src, loop.LoopConfig(live_every=0.0))
     teleop.sim.model.opt.iterations = cap
+    if ls_cap is not None:
+        teleop.sim.model.opt.ls_iterations = ls_cap
+    ls_cap = int(teleop.sim.model.opt.ls_iterations)
     t0 = time.perf_counter()
     report = teleop.run()
     tracking = report["tracking"]
-    return {"clip": clip.name, "cap": cap, "seconds": tracking["ticks"] / 50.0,
+    return {"clip": clip.name, "cap": cap, "ls_cap": ls_cap, "seconds": tracking["ticks"] / 50.0,
             "body_mm": tracking["body_pos_mm"]["mean"], "failed_at_s": tracking["failed_at_s"],
             "wall_s": time.perf_counter() - t0}
 
@@ -44,7 +53,9 @@ def replay(policy, clip, cap: int) -> dict:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python bench/solver_quality.py", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--caps", type=int, nargs="+", default=[4, 3, 2, 1])
+    p.add_argument("--caps", type=int, nargs="+", default=[4, 3, 2, 1], help="Newton caps")
+    p.add_argument("--ls-caps", type=int, nargs="*", default=[],
+                   help="line-search caps, each under the scene's Newton cap")
     p.add_argument("--minutes", type=float, default=1.0, help="synthetic walk + run to replay")
     p.add_argument("--seed", type=int, default=7, help="library seed (training used 0)")
     p.add_argument("--policy", default=str(MODEL))
@@ -54,16 +65,19 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         generate_library(tmp, minutes=args.minutes, seed=args.seed, categories=["walk", "run"], workers=1)
         clips = [formats.load_clip(f) for f in sorted(Path(tmp).glob("*.npz"))]
-    rows = [replay(policy, clip, cap) for cap in args.caps for clip in clips]
+    scene_cap = loop.Simulator(policy.meta).model.opt.iterations
+    variants = [(cap, None) for cap in args.caps] + [(scene_cap, ls) for ls in args.ls_caps]
+    rows = [replay(policy, clip, cap, ls) for cap, ls in variants for clip in clips]
     print(f"{len(clips)} clips ({sum(c.joint_pos.shape[0] / c.fps for c in clips):.0f} s), "
           f"policy {Path(args.policy).name}")
-    print("| iteration cap | mean tracked-body error (mm) | clips failed | replay wall (s) |")
-    print("|---:|---:|---:|---:|")
-    for cap in args.caps:
-        mine = [r for r in rows if r["cap"] == cap]
+    print("| Newton cap | line-search cap | mean tracked-body error (mm) | clips failed | replay wall (s) |")
+    print("|---:|---:|---:|---:|---:|")
+    for i in range(len(variants)):
+        mine = rows[i * len(clips):(i + 1) * len(clips)]
         err = np.average([r["body_mm"] for r in mine], weights=[r["seconds"] for r in mine])
         failed = sum(r["failed_at_s"] is not None for r in mine)
-        print(f"| {cap} | {err:.1f} | {failed} / {len(mine)} | {sum(r['wall_s'] for r in mine):.1f} |")
+        print(f"| {mine[0]['cap']} | {mine[0]['ls_cap']} | {err:.1f} | {failed} / {len(mine)} | "
+              f"{sum(r['wall_s'] for r in mine):.1f} |")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
     return 0

@@ -24,8 +24,13 @@ def g1_moves_dir() -> Path:
 
 
 def bench_module(name: str):
-    """A script of bench/ (not a package) imported as a module."""
+    """A script of bench/ (not a package) imported as a module; bench/ goes on sys.path as
+    it would for `python bench/NAME.py`, so a script can import a sibling."""
     import importlib.util
+    import sys
+
+    if str(REPO / "bench") not in sys.path:
+        sys.path.append(str(REPO / "bench"))
 
     spec = importlib.util.spec_from_file_location(name, REPO / "bench" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)

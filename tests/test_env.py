@@ -302,11 +302,16 @@ def test_standing_still_on_the_reference_gives_high_tracking_reward(env, lib, ji
 
 
 def test_solver_iterations_caps_the_mjx_solver():
-    assert TrackingEnv(default_config()).model.opt.iterations == 4   # the scene's
+    scene = TrackingEnv(default_config()).model.opt
+    assert (scene.iterations, scene.ls_iterations) == (4, 8)   # the scene's
     cfg = default_config()
-    cfg.solver_iterations = 3
+    cfg.solver_iterations, cfg.solver_ls_iterations = 3, 2
     env3 = TrackingEnv(cfg)
     assert env3.model.opt.iterations == 3 and env3.mj_model.opt.iterations == 3
+    assert env3.model.opt.ls_iterations == 2 and env3.mj_model.opt.ls_iterations == 2
     cfg.solver_iterations = -1
     with pytest.raises(ValueError, match="solver_iterations -1"):
+        TrackingEnv(cfg)
+    cfg.solver_iterations, cfg.solver_ls_iterations = 0, -2
+    with pytest.raises(ValueError, match="solver_ls_iterations -2"):
         TrackingEnv(cfg)

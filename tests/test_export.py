@@ -86,7 +86,7 @@ def test_export_json_holds_what_the_runtime_needs(expert_export, tiny_expert_run
     physics_dt, substeps = PROFILES[run_cfg.env.profile]       # the run's physics profile
     assert meta["control"]["dt"] == 0.02
     assert (meta["control"]["physics_dt"], meta["control"]["substeps"]) == (physics_dt, substeps)
-    assert "solver_iterations" not in meta["control"]   # the run kept the scene's solver
+    assert not {"solver_iterations", "solver_ls_iterations"} & set(meta["control"])  # the scene's solver
     assert meta["termination"]["body_threshold"] == run_cfg.env.body_threshold
     assert meta["source"]["run"] == "walk_run" and "/" not in json.dumps(meta["source"]["run"])
     run = load_run(tiny_expert_runs["walk_run"])
@@ -96,6 +96,25 @@ def test_export_json_holds_what_the_runtime_needs(expert_export, tiny_expert_run
         assert all(z[k].dtype == np.float32 for k in z.files)
         assert not any("critic" in k or "decoder" in k for k in z.files)
         assert sorted(z.files) == sorted(meta["arrays"])
+
+
+def test_a_run_trained_under_solver_caps_exports_them_to_the_simulator(tiny_expert_runs, tmp_path):
+    """The caps in the run's config reach policy.json and the teleop loop's CPU MuJoCo."""
+    import shutil
+
+    from telegate_jax.teleop import loop
+
+    run = tmp_path / "capped"
+    shutil.copytree(tiny_expert_runs["walk_run"], run)
+    cfg = json.loads((run / "config.json").read_text())
+    cfg["env"]["solver_iterations"], cfg["env"]["solver_ls_iterations"] = 3, 2
+    (run / "config.json").write_text(json.dumps(cfg))
+    assert export.main(["--run", str(run), "--out", str(tmp_path / "out")]) == 0
+    policy = deploy.load_policy(tmp_path / "out")
+    control = policy.meta["control"]
+    assert (control["solver_iterations"], control["solver_ls_iterations"]) == (3, 2)
+    opt = loop.Simulator(policy.meta).model.opt
+    assert (opt.iterations, opt.ls_iterations) == (3, 2)
 
 
 def test_export_cli_errors_name_the_run(tmp_path, capsys):

@@ -83,16 +83,34 @@ def test_failure_rule_matches_the_env_rule_on_simple_poses():
 
 def test_the_simulator_takes_the_solver_cap_the_policy_was_trained_under():
     meta = json.loads((MODEL / deploy.JSON_NAME).read_text())
-    assert loop.Simulator(meta).model.opt.iterations == 4        # the scene's own
+    opt = loop.Simulator(meta).model.opt
+    assert (opt.iterations, opt.ls_iterations) == (4, 8)        # the scene's own
     meta["control"]["solver_iterations"] = 3
-    assert loop.Simulator(meta).model.opt.iterations == 3
+    meta["control"]["solver_ls_iterations"] = 2
+    opt = loop.Simulator(meta).model.opt
+    assert (opt.iterations, opt.ls_iterations) == (3, 2)
 
 
 def test_solver_quality_bench_replays_under_each_cap(capsys):
     """bench/solver_quality.py: one row per cap, the shipped expert tracking unseen clips."""
     from conftest import bench_module
 
-    assert bench_module("solver_quality").main(["--minutes", "0.2", "--caps", "4", "3"]) == 0
-    rows = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith(("| 4 |", "| 3 |"))]
-    assert len(rows) == 2
-    assert all(float(r.split("|")[2]) < 80.0 for r in rows), rows   # mm: both still track
+    assert bench_module("solver_quality").main(["--minutes", "0.2", "--caps", "4", "3",
+                                                "--ls-caps", "2"]) == 0
+    rows = [ln.split("|")[1:4] for ln in capsys.readouterr().out.splitlines()
+            if ln.startswith(("| 4 |", "| 3 |"))]
+    assert [(int(n), int(ls)) for n, ls, _ in rows] == [(4, 8), (3, 8), (4, 2)]
+    assert all(float(mm) < 80.0 for _, _, mm in rows), rows   # mm: all still track
+
+
+def test_solver_accuracy_bench_is_exact_at_the_converged_caps_and_worse_below(capsys):
+    """bench/solver_accuracy.py: the converged caps reproduce the reference exactly; one
+    Newton iteration with one line-search step lands measurably further from it."""
+    from conftest import bench_module
+
+    module = bench_module("solver_accuracy")
+    assert module.main(["--num-envs", "4", "--steps", "3", "--variants", "100:50", "1:1"]) == 0
+    rows = {tuple(int(v) for v in ln.split("|")[1:3]): float(ln.split("|")[5])
+            for ln in capsys.readouterr().out.splitlines() if ln.startswith(("| 100 |", "| 1 |"))}
+    assert rows[(100, 50)] == 0.0
+    assert rows[(1, 1)] > 1e-3, rows

@@ -166,11 +166,12 @@ def _hidden(arrays, prefix):
 
 def build_export(experts: list[dict], *, gate: dict | None = None, alpha: float = 1.0,
                  profile=(0.002, 10), source: dict | None = None, termination: dict | None = None,
-                 solver_iterations: int = 0):
+                 solver_iterations: int = 0, solver_ls_iterations: int = 0):
     """(arrays, meta) of an export. `experts`: dicts with actor, vae (or None), norm
     ({"proprio", "ref"}), group; `gate`: {"params": Gate params, "norm": {...}, "mode"};
     `termination`: the env's failure thresholds {"body_threshold", "shoulder_threshold"}
-    (m), which the teleop loop applies to say when the robot failed."""
+    (m), which the teleop loop applies to say when the robot failed; `solver_iterations`,
+    `solver_ls_iterations`: the solver caps the policy was trained under (0: the scene's)."""
     from telegate_jax.envs import observations
     from telegate_jax.motion.library import FUTURE_OFFSETS, HISTORY_OFFSETS
 
@@ -220,6 +221,7 @@ def build_export(experts: list[dict], *, gate: dict | None = None, alpha: float 
         "control": {"dt": robot.CONTROL_DT, "physics_dt": physics_dt, "substeps": substeps,
                     "alpha": float(alpha),
                     **({"solver_iterations": int(solver_iterations)} if solver_iterations else {}),
+                    **({"solver_ls_iterations": int(solver_ls_iterations)} if solver_ls_iterations else {}),
                     "lowpass_hz": LOWPASS_HZ,
                     "target": "clip(q_ref + alpha * action, joint_limits)",
                     "pd": "clip(kp (q_target - q) - kd qd, -torque_limits, torque_limits)"},
@@ -311,7 +313,8 @@ def export_run(run_dir, out, *, step=None, force=False) -> Path:
     arrays, meta = build_export(experts, gate=gate, alpha=float(env.alpha),
                                 profile=PROFILES[env.get("profile", "default")], source=source,
                                 termination=termination,
-                                solver_iterations=int(env.get("solver_iterations", 0)))
+                                solver_iterations=int(env.get("solver_iterations", 0)),
+                                solver_ls_iterations=int(env.get("solver_ls_iterations", 0)))
     return write_export(out, arrays, meta, force=force)
 
 

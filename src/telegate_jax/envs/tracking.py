@@ -56,6 +56,9 @@ def default_config() -> ml_collections.ConfigDict:
     # solver runs until the batch's slowest env converged, so a diverse batch pays the cap;
     # 3 kept the shipped walk_run expert's tracking, 2 did not (bench/solver_quality.py).
     c.solver_iterations = 0
+    # > 0: cap the line search inside each Newton iteration (0: the scene's 8). MJX runs it
+    # as a fixed-length scan whose steps all execute under vmap, so every env pays the cap.
+    c.solver_ls_iterations = 0
     c.alpha = 1.0
     c.max_episode_steps = 500
     c.noise_scale = 1.0          # 0: noise-free observations
@@ -133,11 +136,12 @@ class TrackingEnv:
         self.max_episode_steps = int(self.config.max_episode_steps)
         mj_model = mujoco.MjModel.from_xml_path(str(robot.scene_xml()))
         mj_model.opt.timestep = self.physics_dt
-        iterations = int(self.config.get("solver_iterations", 0))
-        if iterations < 0:
-            raise ValueError(f"solver_iterations {iterations}: expected 0 (the scene's) or a positive cap")
-        if iterations:
-            mj_model.opt.iterations = iterations
+        for field, option in (("solver_iterations", "iterations"), ("solver_ls_iterations", "ls_iterations")):
+            cap = int(self.config.get(field, 0))
+            if cap < 0:
+                raise ValueError(f"{field} {cap}: expected 0 (the scene's) or a positive cap")
+            if cap:
+                setattr(mj_model.opt, option, cap)
         self.mj_model = mj_model
         self.model = mjx.put_model(mj_model)
         mj_data = mujoco.MjData(mj_model)

@@ -64,8 +64,10 @@ class Simulator:
         self.model = mujoco.MjModel.from_xml_path(str(xml or robot.scene_xml()))
         ctrl = meta["control"]
         self.model.opt.timestep = float(ctrl["physics_dt"])
-        if ctrl.get("solver_iterations"):  # the cap the policy was trained under
+        if ctrl.get("solver_iterations"):  # the caps the policy was trained under
             self.model.opt.iterations = int(ctrl["solver_iterations"])
+        if ctrl.get("solver_ls_iterations"):
+            self.model.opt.ls_iterations = int(ctrl["solver_ls_iterations"])
         self.substeps = int(ctrl["substeps"])
         self.data = mujoco.MjData(self.model)
         r = meta["robot"]
