@@ -107,6 +107,8 @@ def physics_iterations(n, steps, randomized, profile="default", seed=0):
 
 
 def env_iterations(n, steps, motions, profile="default", seed=0):
+    from solver_accuracy import env_states
+
     from telegate_jax.motion import library as motion_library
 
     lib = (motion_library.load_motions(motions) if motions else motion_library.default_library())
@@ -114,22 +116,9 @@ def env_iterations(n, steps, motions, profile="default", seed=0):
     c.profile = profile
     env = TrackingEnv(c)
     params = env.default_params(lib)
-    lib = lib.to_device()
-
-    @jax.jit
-    def rollout(params, lib, key):
-        state = env.reset_batch(params, lib, key, n)
-        actions = jnp.zeros((n, robot.NUM_JOINTS), jnp.float32)
-
-        def body(s, _):
-            s = env.step_batch(params, lib, s, actions)
-            return s, s.data._impl.solver_niter
-        return jax.lax.scan(body, state, None, length=steps)[1]  # (steps, n)
-
-    key = jax.random.PRNGKey(seed)
-    with counting_solver():
-        compiled = rollout.lower(params, lib, key).compile()
-    return compiled(params, lib, key)
+    with counting_solver():  # env_states traces its rollout here
+        datas = env_states(env, params, lib.to_device(), n, steps, seed)
+    return datas._impl.solver_niter.reshape(steps, n)
 
 
 def main(argv=None):
