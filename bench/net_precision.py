@@ -1,15 +1,17 @@
-"""What the expert's networks cost per training update, at several matmul precisions and
-with either way of computing the VAE's attention (`nets.vae.ATTENTION`).
+"""What the expert's networks cost per training update, at several matmul precisions,
+with either way of computing the VAE's attention (`nets.vae.ATTENTION`) and with the
+encoder's last layer on [CLS] alone (`cls`, the default) or on every token (`all`).
 
     python bench/net_precision.py --precisions float32 tensorfloat32 BF16_BF16_F32 \
-        --attention einsum broadcast [--recipe fast|paper]
+        --attention einsum broadcast --encoder-last cls all [--recipe fast|paper]
 
 Times, on a recipe's shapes (fast: 8192 envs x 24 steps, 5 epochs x 4 minibatches of
 49152; paper: 32768 envs x 20 steps, 4 epochs x 32 minibatches of 20480):
   * one SGD step (PPO + VAE loss, gradient, Adam) on a minibatch -> x epochs*minibatches;
   * the rollout's forwards (VAE encoder + actor sampling + 2 critic values) at all envs
     -> x unroll_length per update;
-and the gradient's relative error against the first variant's (same inputs, same params).
+the gradient's relative error against the first variant's (same inputs, same params),
+and XLA's FLOP count of both programs (per sample: hardware-independent).
 The env itself is not run: random observations cost the networks what real ones do.
 Compare the per-update sum with the env's own time per update (envs.bench) to see what
 bounds the training/env ratio.
@@ -47,6 +49,12 @@ def on_policy_batch(agent, params, norm, obs, key):
             "returns": jax.random.normal(keys[2], (n,)) + 1.0}
 
 
+def _flops(fn, args):
+    cost = fn.lower(*args).compile().cost_analysis()
+    cost = cost[0] if isinstance(cost, list) else cost  # a list on older jax
+    return float((cost or {}).get("flops", float("nan")))
+
+
 def _time(fn, args, repeats):
     t0 = time.perf_counter()
     out = jax.block_until_ready(fn(*args))
@@ -65,16 +73,17 @@ SHAPES = {  # recipe -> (minibatch, rollout envs, SGD steps per update, unroll l
 }
 
 
-def with_attention(agent, attention):
+def with_vae(agent, attention, encoder_last="cls"):
     from telegate_jax.nets import vae as vae_lib
 
-    agent.vae = vae_lib.VAE(encoder=vae_lib.Encoder(attention=attention),
+    agent.vae = vae_lib.VAE(encoder=vae_lib.Encoder(attention=attention,
+                                                    last_layer_cls_only=encoder_last == "cls"),
                             decoder=vae_lib.Decoder(attention=attention))
     return agent
 
 
 def measure(precisions, minibatch=20480, rollout_envs=32768, repeats=10, steps_per_update=128,
-            unroll=20, backend=None, attentions=("einsum",)):
+            unroll=20, backend=None, attentions=("einsum",), encoder_lasts=("cls",)):
     from telegate_jax.ppo import train
     from telegate_jax.stages import expert
 
@@ -91,9 +100,10 @@ def measure(precisions, minibatch=20480, rollout_envs=32768, repeats=10, steps_p
     opt_state = optimizer.init(params)
 
     rows, ref_grads = [], None
-    variants = [(prec, att) for att in attentions for prec in precisions]
-    for precision, attention in variants:  # the first is the reference for the gradient error
-        variant = with_attention(expert.make_agent(cfg), attention)
+    variants = [(prec, att, last) for last in encoder_lasts for att in attentions for prec in precisions]
+    for precision, attention, last in variants:  # the first is the reference for the gradient error
+        variant = with_vae(expert.make_agent(cfg), attention, last)
+        name = {"precision": precision, "attention": attention, "encoder_last": last}
 
         def sgd(p, o, b, _prec=precision, agent=variant):
             c = cfg.copy_and_resolve_references()
@@ -111,24 +121,25 @@ def measure(precisions, minibatch=20480, rollout_envs=32768, repeats=10, steps_p
                 a, _, lp = jax.vmap(agent.sample, in_axes=(None, None, 0, 0))(p, norm, ob, ks)
                 return a, lp, agent.value(p, norm, ob.critic), agent.value(p, norm, ob.critic * 0.5)
 
+        sgd_args, fwd_args = (params, opt_state, batch), (params, roll_obs, roll_keys)
         try:
-            (loss, grads, *_), sgd_compile, sgd_s = _time(jax.jit(sgd), (params, opt_state, batch),
-                                                          repeats)
-            _, fwd_compile, fwd_s = _time(jax.jit(forwards), (params, roll_obs, roll_keys), repeats)
+            (loss, grads, *_), sgd_compile, sgd_s = _time(jax.jit(sgd), sgd_args, repeats)
+            _, fwd_compile, fwd_s = _time(jax.jit(forwards), fwd_args, repeats)
+            sgd_flops, fwd_flops = _flops(jax.jit(sgd), sgd_args), _flops(jax.jit(forwards), fwd_args)
         except Exception as e:  # noqa: BLE001 -- e.g. an algorithm this backend lacks: report it
-            rows.append({"precision": precision, "attention": attention,
-                         "error": f"{type(e).__name__}: {str(e)[:300]}"})
+            rows.append({**name, "error": f"{type(e).__name__}: {str(e)[:300]}"})
             print(json.dumps(rows[-1]), flush=True)
             continue
         flat = jnp.concatenate([x.ravel() for x in jax.tree_util.tree_leaves(grads)])
         if ref_grads is None:
             ref_grads, ref_loss = flat, loss
         rel = float(jnp.linalg.norm(flat - ref_grads) / jnp.linalg.norm(ref_grads))
-        rows.append({"precision": precision, "attention": attention,
-                     "sgd_step_ms": 1e3 * sgd_s, "rollout_fwd_ms": 1e3 * fwd_s,
+        rows.append({**name, "sgd_step_ms": 1e3 * sgd_s, "rollout_fwd_ms": 1e3 * fwd_s,
                      "per_update_s": steps_per_update * sgd_s + unroll * fwd_s,
                      "learning_s": steps_per_update * sgd_s, "forwards_s": unroll * fwd_s,
                      "compile_s": sgd_compile + fwd_compile,
+                     "sgd_mflop_per_sample": sgd_flops / minibatch / 1e6,
+                     "fwd_mflop_per_env": fwd_flops / rollout_envs / 1e6,
                      "grad_rel_err_vs_first": rel, "loss_vs_first": float(loss - ref_loss),
                      "loss": float(loss)})
         print(json.dumps(rows[-1]), flush=True)
@@ -140,6 +151,8 @@ def main(argv=None):
     p.add_argument("--precisions", nargs="+",
                    default=["float32", "BF16_BF16_F32_X3", "TF32_TF32_F32_X3", "tensorfloat32"])
     p.add_argument("--attention", nargs="+", default=["einsum"], help="nets.vae.ATTENTION names")
+    p.add_argument("--encoder-last", nargs="+", choices=["cls", "all"], default=["cls"],
+                   help="the encoder's last layer on [CLS] alone or on every token")
     p.add_argument("--recipe", choices=sorted(SHAPES), default="fast", help="the update's shapes")
     p.add_argument("--minibatch", type=int, help="override the recipe's minibatch")
     p.add_argument("--rollout-envs", type=int, help="override the recipe's env count")
@@ -152,18 +165,21 @@ def main(argv=None):
     print(f"device: {jax.devices()[0].device_kind}", flush=True)
     minibatch, envs, steps, unroll = SHAPES[args.recipe]
     rows = measure(args.precisions, args.minibatch or minibatch, args.rollout_envs or envs,
-                   args.repeats, steps, unroll, attentions=args.attention)
+                   args.repeats, steps, unroll, attentions=args.attention,
+                   encoder_lasts=args.encoder_last)
     print(f"\n{args.recipe} recipe shapes: minibatch {args.minibatch or minibatch}, "
           f"{args.rollout_envs or envs} envs, {steps} SGD steps and {unroll} rollout steps per update")
-    print(f"{'precision':<18} {'attention':<10} {'sgd step':>9} {'fwd step':>8} {'learn/upd':>9} "
-          f"{'fwd/upd':>8} {'total/upd':>9} {'grad err':>9}")
+    print(f"{'precision':<18} {'attention':<10} {'enc last':<8} {'sgd step':>9} {'fwd step':>8} "
+          f"{'learn/upd':>9} {'fwd/upd':>8} {'total/upd':>9} {'grad err':>9} {'MFLOP sgd/fwd':>14}")
     for r in rows:
+        head = f"{r['precision']:<18} {r['attention']:<10} {r['encoder_last']:<8}"
         if "error" in r:
-            print(f"{r['precision']:<18} {r['attention']:<10} {r['error']}")
+            print(f"{head} {r['error']}")
             continue
-        print(f"{r['precision']:<18} {r['attention']:<10} {r['sgd_step_ms']:7.1f}ms "
+        print(f"{head} {r['sgd_step_ms']:7.1f}ms "
               f"{r['rollout_fwd_ms']:6.1f}ms {r['learning_s']:8.2f}s {r['forwards_s']:7.2f}s "
-              f"{r['per_update_s']:8.2f}s {r['grad_rel_err_vs_first']:9.1e}")
+              f"{r['per_update_s']:8.2f}s {r['grad_rel_err_vs_first']:9.1e} "
+              f"{r['sgd_mflop_per_sample']:7.1f}/{r['fwd_mflop_per_env']:5.1f}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"device": jax.devices()[0].device_kind, "rows": rows}, f, indent=2)

@@ -68,3 +68,37 @@ def test_broadcast_attention_computes_the_einsum_attention():
     cfg.vae_attention = "flash"
     with pytest.raises(ValueError, match="vae_attention 'flash'"):
         expert.make_agent(cfg)
+
+
+def test_encoder_last_layer_on_cls_alone_is_the_full_encoder_for_less_work():
+    """The encoder's last layer computes only the [CLS] token (its output is all that is
+    read): same parameter tree, the same (mu, log sigma) and gradients as the layer over all
+    6 tokens, and fewer FLOPs by XLA's own count."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from telegate_jax.nets import vae as vae_lib
+
+    hist = jax.random.normal(jax.random.PRNGKey(0), (16, 5, 70))
+    cls_only, full = vae_lib.Encoder(), vae_lib.Encoder(last_layer_cls_only=False)
+    params = cls_only.init(jax.random.PRNGKey(2), hist)
+    assert (jax.tree_util.tree_structure(params)
+            == jax.tree_util.tree_structure(full.init(jax.random.PRNGKey(2), hist)))
+    for a, b in zip(cls_only.apply(params, hist), full.apply(params, hist)):
+        np.testing.assert_allclose(a, b, atol=2e-5, rtol=1e-5)
+    assert not np.allclose(cls_only.apply(params, hist)[0],
+                           cls_only.apply(params, hist[:, ::-1])[0], atol=1e-3)  # reads every frame
+
+    def loss(module):
+        return lambda p: sum(jnp.mean(jnp.sin(o)) for o in module.apply(p, hist))
+
+    flat = lambda t: np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(t)])  # noqa: E731
+    g_cls, g_full = flat(jax.grad(loss(cls_only))(params)), flat(jax.grad(loss(full))(params))
+    assert np.linalg.norm(g_cls - g_full) <= 1e-4 * np.linalg.norm(g_full)
+
+    def flops(module):
+        cost = jax.jit(lambda p: module.apply(p, hist)).lower(params).compile().cost_analysis()
+        return (cost[0] if isinstance(cost, list) else cost)["flops"]
+
+    assert flops(cls_only) < 0.85 * flops(full)

@@ -48,10 +48,16 @@ class TransformerLayer(nn.Module):
     attention: str = "einsum"  # ATTENTION: the same function, two ways to compute it
 
     @nn.compact
-    def __call__(self, x):
+    def __call__(self, x, first_only=False):
+        """(..., tokens, d) -> (..., tokens, d); `first_only`: just the first token's output
+        (..., 1, d), the same values, with every token still a key and value: the encoder's
+        last layer feeds only [CLS] on, so its queries, projection and feed-forward for the
+        other 5 tokens are wasted work (~20 % of the encoder's FLOPs)."""
         h = nn.LayerNorm()(x)
-        x = x + nn.MultiHeadDotProductAttention(num_heads=self.num_heads, qkv_features=self.d_model,
-                                                attention_fn=ATTENTION[self.attention])(h, h)
+        query = h[..., :1, :] if first_only else h
+        x = (x[..., :1, :] if first_only else x) + nn.MultiHeadDotProductAttention(
+            num_heads=self.num_heads, qkv_features=self.d_model,
+            attention_fn=ATTENTION[self.attention])(query, h)
         h = nn.LayerNorm()(x)
         h = nn.Dense(self.d_model)(nn.gelu(nn.Dense(self.ff_dim)(h)))
         return x + h
@@ -64,6 +70,7 @@ class Encoder(nn.Module):
     num_layers: int = 3
     latent_dim: int = LATENT_DIM
     attention: str = "einsum"
+    last_layer_cls_only: bool = True  # False: the last layer computes every token (same mu, sigma)
 
     @nn.compact
     def __call__(self, history):  # (..., 5, 70)
@@ -73,8 +80,10 @@ class Encoder(nn.Module):
         x = jnp.concatenate([cls, tokens], axis=-2)
         pos = self.param("pos", nn.initializers.normal(0.02), x.shape[-2:])
         x = x + pos
-        for _ in range(self.num_layers):
-            x = TransformerLayer(self.d_model, self.num_heads, self.ff_dim, self.attention)(x)
+        for i in range(self.num_layers):
+            last = i == self.num_layers - 1
+            x = TransformerLayer(self.d_model, self.num_heads, self.ff_dim, self.attention)(
+                x, first_only=last and self.last_layer_cls_only)
         h = nn.LayerNorm()(x[..., 0, :])
         h = nn.relu(nn.Dense(self.d_model)(h))
         mu = nn.Dense(self.latent_dim)(h)
