@@ -20,7 +20,9 @@
 #                             checkpoint follow); returns train.log, metrics.csv,
 #                             summary.json, config.json and the learning curve with its SR
 #                             panel. CONFIG (default experiments/walk_run.py), MOTIONS (default:
-#                             the synthetic library), TRAIN_ARGS (more --config.X=Y flags).
+#                             the synthetic library), TRAIN_ARGS (more --config.X=Y flags),
+#                             PORTABLE=1 (return RUN/portable, to continue elsewhere with
+#                             train --init_from, in place of summary.json and config.json).
 #   bench/gpu.sh finish       evaluate runs/$RUN_NAME (SEEDS, default 2, the issue protocol)
 #                             and export it: report.tgz (metrics.json, table.md, plots) and
 #                             policy.tgz (policy.npz + policy.json) in $OUT
@@ -89,7 +91,12 @@ case "${1:-}" in
     stamp "training ended ($rc)"
     tail -3 "$OUT/train.log"
     python -m telegate_jax.plots learning-curve "$RUN" --out "$OUT/learning_curve.png"
-    cp "$RUN/metrics.csv" "$RUN/summary.json" "$RUN/config.json" "$OUT/" 2>/dev/null
+    if [ -n "${PORTABLE:-}" ]; then
+      # the slim continuation checkpoint instead of summary/config: 8 files in all come back
+      cp "$RUN/metrics.csv" "$OUT/"; mkdir -p "$OUT/portable"; cp "$RUN"/portable/* "$OUT/portable/"
+    else
+      cp "$RUN/metrics.csv" "$RUN/summary.json" "$RUN/config.json" "$OUT/" 2>/dev/null
+    fi
     exit $rc
     ;;
   finish)

@@ -86,7 +86,8 @@ def test_export_json_holds_what_the_runtime_needs(expert_export, tiny_expert_run
     physics_dt, substeps = PROFILES[run_cfg.env.profile]       # the run's physics profile
     assert meta["control"]["dt"] == 0.02
     assert (meta["control"]["physics_dt"], meta["control"]["substeps"]) == (physics_dt, substeps)
-    assert not {"solver_iterations", "solver_ls_iterations"} & set(meta["control"])  # the scene's solver
+    assert "solver_iterations" not in meta["control"]                   # the scene's Newton cap
+    assert meta["control"].get("solver_ls_iterations", 0) == run_cfg.env.solver_ls_iterations
     assert meta["termination"]["body_threshold"] == run_cfg.env.body_threshold
     assert meta["source"]["run"] == "walk_run" and "/" not in json.dumps(meta["source"]["run"])
     run = load_run(tiny_expert_runs["walk_run"])

@@ -289,6 +289,7 @@ def test_recipe_switch_moves_only_the_fields_left_at_the_recipe(monkeypatch):
     recipes.switch(cfg, base, overridden={"recipe", "learning_rate"})
     assert cfg.num_envs == 4 and cfg.learning_rate == 5e-4
     assert cfg.lr_schedule == "constant" and cfg.env.profile == "default" and cfg.env.start_frame == "first"
+    assert base.env.solver_ls_iterations == 6 and cfg.env.solver_ls_iterations == 0   # the scene's 8
     assert cfg.update_epochs == 1                 # tiny_config's own value stays
     paper = expert.expert_config(recipe="paper")
     assert (paper.num_envs, paper.num_minibatches, paper.learning_rate) == (32768, 32, 3e-4)

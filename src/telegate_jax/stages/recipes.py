@@ -15,6 +15,7 @@ BeyondMimic (README, "Training recipes", has the measurements):
 | env.profile | default (2 ms x 10) | fast (5 ms x 4) | 2.5x the physics rate |
 | env.start_frame | first | uniform | every phase practised at once |
 | net_precision (GPU) | float32 | tensorfloat32 | tensor cores for the networks |
+| env.solver_ls_iterations | 0 (the scene's 8) | 6 | same solves (4 of 1,600 differ), ~1.1x env step |
 
 A config records its recipe in `recipe`. `--config.recipe=paper` on the training CLI
 switches every field of this table that neither the config file nor the command line
@@ -26,10 +27,10 @@ from __future__ import annotations
 RECIPES = {
     "paper": {"num_envs": 32768, "unroll_length": 20, "update_epochs": 4, "num_minibatches": 32,
               "learning_rate": 3e-4, "lr_schedule": "constant", "net_precision": "",
-              "env.profile": "default", "env.start_frame": "first"},
+              "env.profile": "default", "env.start_frame": "first", "env.solver_ls_iterations": 0},
     "fast": {"num_envs": 8192, "unroll_length": 24, "update_epochs": 5, "num_minibatches": 4,
              "learning_rate": 1e-3, "lr_schedule": "adaptive_kl", "net_precision": "tensorfloat32",
-             "env.profile": "fast", "env.start_frame": "uniform"},
+             "env.profile": "fast", "env.start_frame": "uniform", "env.solver_ls_iterations": 6},
 }
 DEFAULT = "fast"
 
