@@ -30,6 +30,9 @@
 #                             fast) at ENVS (default "4096 8192 16384 32768"), one process
 #   bench/gpu.sh netbench     the networks' cost per update at each matmul precision
 #                             (bench/net_precision.py: PRECISIONS, MICRO_ARGS)
+#   bench/gpu.sh netparts     each part of the networks alone (encoder, decoder, attention
+#                             core, actor, critic) against the whole SGD step: time, FLOPs,
+#                             FLOP rate (bench/net_parts.py; PRECISION, default tensorfloat32)
 #   bench/gpu.sh solvercap    the env step under Newton and line-search caps, side by side
 #                             (bench/solver_cap_rate.py; VARIANTS "N:L ...", ENVS default
 #                             8192, MOTIONS)
@@ -124,6 +127,10 @@ case "${1:-}" in
   netbench)
     python bench/net_precision.py --repeats 5 --precisions ${PRECISIONS:-float32 tensorfloat32 BF16_BF16_F32} \
         ${MICRO_ARGS:-} --json "$OUT/net_precision.json" 2>&1 | grep -v Warning | tee "$OUT/net_precision.log"
+    ;;
+  netparts)
+    python bench/net_parts.py --repeats 5 --precision "${PRECISION:-tensorfloat32}" --attention einsum broadcast \
+        --json "$OUT/net_parts.json" 2>&1 | grep -v Warning | tee "$OUT/net_parts.log"
     ;;
   solvercap)
     python bench/solver_cap_rate.py --num-envs "${ENVS:-8192}" --steps "${STEPS:-48}" \
