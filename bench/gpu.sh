@@ -33,6 +33,10 @@
 #   bench/gpu.sh netparts     each part of the networks alone (encoder, decoder, attention
 #                             core, actor, critic) against the whole SGD step: time, FLOPs,
 #                             FLOP rate (bench/net_parts.py; PRECISION, default tensorfloat32)
+#   bench/gpu.sh profile      one profiled training update of CONFIG: device time by phase
+#                             (rollout/learn), part (physics, env, encoder, decoder, actor,
+#                             critic), direction, and the top kernels (bench/profile_update.py;
+#                             TRAIN_ARGS: its --set/--num-envs flags)
 #   bench/gpu.sh solvercap    the env step under Newton and line-search caps, side by side
 #                             (bench/solver_cap_rate.py; VARIANTS "N:L ...", ENVS default
 #                             8192, MOTIONS)
@@ -131,6 +135,10 @@ case "${1:-}" in
   netparts)
     python bench/net_parts.py --repeats 5 --precision "${PRECISION:-tensorfloat32}" --attention einsum broadcast \
         --json "$OUT/net_parts.json" 2>&1 | grep -v Warning | tee "$OUT/net_parts.log"
+    ;;
+  profile)
+    python bench/profile_update.py --config "${CONFIG:-experiments/walk_run.py}" $(motions_flag) ${TRAIN_ARGS:-} \
+        --json "$OUT/profile_update.json" 2>&1 | grep -v Warning | tee "$OUT/profile_update.log"
     ;;
   solvercap)
     python bench/solver_cap_rate.py --num-envs "${ENVS:-8192}" --steps "${STEPS:-48}" \

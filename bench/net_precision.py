@@ -1,9 +1,11 @@
 """What the expert's networks cost per training update, at several matmul precisions,
 with either way of computing the VAE's attention (`nets.vae.ATTENTION`) and with the
-encoder's last layer on [CLS] alone (`cls`, the default) or on every token (`all`).
+encoder's last layer on [CLS] alone (`cls`, the default) or on every token (`all`), and
+with the VAE's activations in float32 or bfloat16 (`--vae-dtype`, the config's vae_dtype).
 
     python bench/net_precision.py --precisions float32 tensorfloat32 BF16_BF16_F32 \
-        --attention einsum broadcast --encoder-last cls all [--recipe fast|paper]
+        --attention einsum broadcast --encoder-last cls all --vae-dtype float32 bfloat16 \
+        [--recipe fast|paper]
 
 Times, on a recipe's shapes (fast: 8192 envs x 24 steps, 5 epochs x 4 minibatches of
 49152; paper: 32768 envs x 20 steps, 4 epochs x 32 minibatches of 20480):
@@ -73,17 +75,18 @@ SHAPES = {  # recipe -> (minibatch, rollout envs, SGD steps per update, unroll l
 }
 
 
-def with_vae(agent, attention, encoder_last="cls"):
+def with_vae(agent, attention, encoder_last="cls", dtype="float32"):
     from telegate_jax.nets import vae as vae_lib
 
-    agent.vae = vae_lib.VAE(encoder=vae_lib.Encoder(attention=attention,
+    agent.vae = vae_lib.VAE(encoder=vae_lib.Encoder(attention=attention, dtype=dtype,
                                                     last_layer_cls_only=encoder_last == "cls"),
-                            decoder=vae_lib.Decoder(attention=attention))
+                            decoder=vae_lib.Decoder(attention=attention, dtype=dtype))
     return agent
 
 
 def measure(precisions, minibatch=20480, rollout_envs=32768, repeats=10, steps_per_update=128,
-            unroll=20, backend=None, attentions=("einsum",), encoder_lasts=("cls",)):
+            unroll=20, backend=None, attentions=("einsum",), encoder_lasts=("cls",),
+            vae_dtypes=("float32",)):
     from telegate_jax.ppo import train
     from telegate_jax.stages import expert
 
@@ -100,10 +103,11 @@ def measure(precisions, minibatch=20480, rollout_envs=32768, repeats=10, steps_p
     opt_state = optimizer.init(params)
 
     rows, ref_grads = [], None
-    variants = [(prec, att, last) for last in encoder_lasts for att in attentions for prec in precisions]
-    for precision, attention, last in variants:  # the first is the reference for the gradient error
-        variant = with_vae(expert.make_agent(cfg), attention, last)
-        name = {"precision": precision, "attention": attention, "encoder_last": last}
+    variants = [(prec, att, last, dt) for dt in vae_dtypes for last in encoder_lasts
+                for att in attentions for prec in precisions]
+    for precision, attention, last, dtype in variants:  # the first: the gradient error's reference
+        variant = with_vae(expert.make_agent(cfg), attention, last, dtype)
+        name = {"precision": precision, "attention": attention, "encoder_last": last, "vae_dtype": dtype}
 
         def sgd(p, o, b, _prec=precision, agent=variant):
             c = cfg.copy_and_resolve_references()
@@ -153,6 +157,8 @@ def main(argv=None):
     p.add_argument("--attention", nargs="+", default=["einsum"], help="nets.vae.ATTENTION names")
     p.add_argument("--encoder-last", nargs="+", choices=["cls", "all"], default=["cls"],
                    help="the encoder's last layer on [CLS] alone or on every token")
+    p.add_argument("--vae-dtype", nargs="+", choices=["float32", "bfloat16"], default=["float32"],
+                   help="the VAE's activations (nets.vae.DTYPES)")
     p.add_argument("--recipe", choices=sorted(SHAPES), default="fast", help="the update's shapes")
     p.add_argument("--minibatch", type=int, help="override the recipe's minibatch")
     p.add_argument("--rollout-envs", type=int, help="override the recipe's env count")
@@ -166,13 +172,13 @@ def main(argv=None):
     minibatch, envs, steps, unroll = SHAPES[args.recipe]
     rows = measure(args.precisions, args.minibatch or minibatch, args.rollout_envs or envs,
                    args.repeats, steps, unroll, attentions=args.attention,
-                   encoder_lasts=args.encoder_last)
+                   encoder_lasts=args.encoder_last, vae_dtypes=args.vae_dtype)
     print(f"\n{args.recipe} recipe shapes: minibatch {args.minibatch or minibatch}, "
           f"{args.rollout_envs or envs} envs, {steps} SGD steps and {unroll} rollout steps per update")
-    print(f"{'precision':<18} {'attention':<10} {'enc last':<8} {'sgd step':>9} {'fwd step':>8} "
+    print(f"{'precision':<18} {'attention':<10} {'enc last':<8} {'vae':<8} {'sgd step':>9} {'fwd step':>8} "
           f"{'learn/upd':>9} {'fwd/upd':>8} {'total/upd':>9} {'grad err':>9} {'MFLOP sgd/fwd':>14}")
     for r in rows:
-        head = f"{r['precision']:<18} {r['attention']:<10} {r['encoder_last']:<8}"
+        head = f"{r['precision']:<18} {r['attention']:<10} {r['encoder_last']:<8} {r['vae_dtype']:<8}"
         if "error" in r:
             print(f"{head} {r['error']}")
             continue

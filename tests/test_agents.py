@@ -70,6 +70,47 @@ def test_broadcast_attention_computes_the_einsum_attention():
         expert.make_agent(cfg)
 
 
+def test_bfloat16_vae_is_the_float32_vae_within_bfloat16_rounding():
+    """vae_dtype=bfloat16 (mixed precision): the same parameter tree, float32 outputs, and
+    the float32 VAE's latent, reconstruction and gradient within bfloat16's rounding."""
+    import jax
+    import jax.numpy as jnp
+
+    from telegate_jax.nets import vae as vae_lib
+
+    hist = jax.random.normal(jax.random.PRNGKey(0), (64, 5, 70))
+    eps = jax.random.normal(jax.random.PRNGKey(1), (64, vae_lib.LATENT_DIM))
+    f32 = vae_lib.VAE()
+    bf16 = vae_lib.VAE(encoder=vae_lib.Encoder(dtype="bfloat16"), decoder=vae_lib.Decoder(dtype="bfloat16"))
+    params = f32.init(jax.random.PRNGKey(2), hist, eps)
+    assert (jax.tree_util.tree_structure(bf16.init(jax.random.PRNGKey(2), hist, eps))
+            == jax.tree_util.tree_structure(params))
+    rel = lambda a, b: float(jnp.linalg.norm(a - b) / jnp.linalg.norm(a))  # noqa: E731
+    out32, out16 = f32.apply(params, hist, eps), bf16.apply(params, hist, eps)
+    for a, b in zip(out32, out16):  # (mu, log sigma, z, recon)
+        assert b.dtype == jnp.float32
+        assert rel(a, b) < 3e-2   # bfloat16 keeps 8 bits of mantissa: ~4e-3 per rounding
+    assert rel(out32[0], out16[0]) > 1e-4 and rel(out32[3], out16[3]) > 1e-4  # it ran in bfloat16
+
+    def loss(module):
+        def f(p):
+            mu, log_sigma, _, recon = module.apply(p, hist, eps)
+            return jnp.mean(recon**2) + jnp.mean(mu**2) + jnp.mean(vae_lib.kl_divergence(mu, log_sigma))
+        return f
+
+    flat = lambda t: jnp.concatenate([x.ravel() for x in jax.tree_util.tree_leaves(t)])  # noqa: E731
+    g32, g16 = flat(jax.grad(loss(f32))(params)), flat(jax.grad(loss(bf16))(params))
+    assert g16.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(g16)))
+    assert rel(g32, g16) < 5e-2
+    cfg = expert.expert_config()
+    assert cfg.vae_dtype == "float32"
+    cfg.vae_dtype = "bfloat16"
+    assert expert.make_agent(cfg).vae.decoder.dtype == "bfloat16"
+    cfg.vae_dtype = "float16"
+    with pytest.raises(ValueError, match="vae_dtype 'float16'"):
+        expert.make_agent(cfg)
+
+
 def test_encoder_last_layer_on_cls_alone_is_the_full_encoder_for_less_work():
     """The encoder's last layer computes only the [CLS] token (its output is all that is
     read): same parameter tree, the same (mu, log sigma) and gradients as the layer over all

@@ -221,3 +221,47 @@ def test_train_rate_benchmark_reports_physics_env_and_training_from_one_process(
     assert r["physics"] > 0 and r["env"] > 0 and r["training"] > 0
     assert r["training_over_env"] == pytest.approx(r["training"] / r["env"])
     assert r["env_share_of_update_s"] + r["networks_share_of_update_s"] == pytest.approx(r["update_s"])
+
+
+def test_profile_update_attributes_device_time_to_phases_and_parts(tmp_path):
+    """bench/profile_update.py's reading of a jax.profiler trace: an actor's gradient traced
+    under the `learn` scope is found as learn / actor, forward and backward; the busy time
+    is the union of the kernels' intervals, never more than their sum."""
+    import jax
+    import jax.numpy as jnp
+    from conftest import bench_module
+
+    from telegate_jax.nets import policy
+
+    prof = bench_module("profile_update")
+    assert prof.busy_us([{"ts": 0.0, "dur": 10.0}, {"ts": 5.0, "dur": 10.0},
+                         {"ts": 20.0, "dur": 5.0}]) == pytest.approx(20.0)
+    assert prof.classify("jit(u)/rollout/while/body/env/vmap(physics)/while/solve") == (
+        "rollout", "physics", "forward")
+    assert prof.classify("jit(u)/learn/while/transpose(jvp(VAE))/decoder/Dense_0/dot") == (
+        "learn", "VAE decoder", "backward")
+
+    actor = policy.Actor(hidden=(64, 64))
+    x = jnp.ones((256, 40))
+    params = actor.init(jax.random.PRNGKey(0), x[:, :20], x[:, 20:30], x[:, 30:])
+
+    def step(p, x):
+        with jax.named_scope("learn"):
+            return jax.grad(lambda p: jnp.sum(actor.apply(p, x[:, :20], x[:, 20:30], x[:, 30:])[0] ** 2))(p)
+
+    compiled = jax.jit(step).lower(params, x).compile()
+    names = prof.op_names(compiled.as_text())
+    assert any("Actor" in n for n in names.values())
+    jax.block_until_ready(compiled(params, x))
+    with jax.profiler.trace(str(tmp_path)):
+        for _ in range(3):
+            out = compiled(params, x)
+        jax.block_until_ready(out)
+    events, _ = prof.kernel_events(prof.load_trace(str(tmp_path)))
+    r = prof.summarise(events, names, updates=3, wall_s=1.0, top=5)
+    found = {(g["phase"], g["part"], g["direction"]) for g in r["groups"] if g["s_per_update"] > 0}
+    assert {("learn", "actor", "forward"), ("learn", "actor", "backward")} <= found
+    assert 0 < r["busy_s_per_update"] <= r["kernel_s_per_update"] + 1e-12
+    assert sum(g["s_per_update"] for g in r["groups"]) == pytest.approx(r["kernel_s_per_update"])
+    with pytest.raises(FileNotFoundError, match="no .*trace"):
+        prof.load_trace(str(tmp_path / "empty"))

@@ -275,7 +275,8 @@ class TrackingEnv:
                            -self.tau_max, self.tau_max)
             return mjx.step(model, d.replace(ctrl=tau)), jnp.sum(tau**2)
 
-        data, tau_sq = jax.lax.scan(substep, data, None, length=self.substeps)
+        with jax.named_scope("physics"):  # labels MJX's ops in profiles
+            data, tau_sq = jax.lax.scan(substep, data, None, length=self.substeps)
         return data, tau_sq.mean()
 
     def step(self, params: EnvParams, library: MotionLibrary, state: State, action) -> State:

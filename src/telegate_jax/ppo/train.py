@@ -125,7 +125,8 @@ def rollout(env, agent, params, norm, env_params, library, env_state, policy_key
         with nets():
             action, extras, logp = jax.vmap(agent.sample, in_axes=(None, None, 0, 0))(
                 params, norm, state.obs, k_act)
-        nxt = env.step_batch(env_params, library, state, action)
+        with jax.named_scope("env"):
+            nxt = env.step_batch(env_params, library, state, action)
         with nets():
             value = agent.value(params, norm, state.obs.critic)
             bootstrap = agent.value(params, norm, nxt.final_critic)
@@ -191,10 +192,13 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
         env_params = env_params.replace(segment_log_weights=curriculum.log_weights(
             ts.curriculum, jnp.asarray(library.seg_length, jnp.float32) / library.fps,
             cfg.env.curriculum_gamma, cfg.env.curriculum_beta))
-        env_state, policy_keys, traj = rollout(env, agent, ts.params, ts.normalizer, env_params,
-                                               library, ts.env_state, ts.policy_keys, T, nets)
-        adv, returns = losses.compute_gae(traj.reward, traj.value, traj.bootstrap,
-                                          traj.terminated, traj.truncated, cfg.gamma, cfg.gae_lambda)
+        # named scopes label the phases in profiles (bench/profile_update.py); no runtime cost
+        with jax.named_scope("rollout"):
+            env_state, policy_keys, traj = rollout(env, agent, ts.params, ts.normalizer, env_params,
+                                                   library, ts.env_state, ts.policy_keys, T, nets)
+        with jax.named_scope("gae"):
+            adv, returns = losses.compute_gae(traj.reward, traj.value, traj.bootstrap,
+                                              traj.terminated, traj.truncated, cfg.gamma, cfg.gae_lambda)
         data = {"obs": traj.obs, "extras": traj.extras, "action": traj.action, "logp": traj.logp,
                 "advantages": adv, "returns": returns}
         n = T * traj.reward.shape[1]
@@ -210,8 +214,9 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
                                            ts.normalizer)
             return jax.lax.scan(sgd_step, carry, {"data": mbs, "norm": norms})
 
-        (params, opt_state), sgd_metrics = jax.lax.scan(
-            epoch, (ts.params, ts.opt_state), jax.random.split(k_perm, cfg.update_epochs))
+        with jax.named_scope("learn"):
+            (params, opt_state), sgd_metrics = jax.lax.scan(
+                epoch, (ts.params, ts.opt_state), jax.random.split(k_perm, cfg.update_epochs))
         normalizer = agent.update_normalizer(ts.normalizer, traj.obs, axis_name)
         ended = traj.terminated | traj.truncated
         cur = curriculum.update(ts.curriculum, traj.segment, ended, traj.terminated,

@@ -37,13 +37,14 @@ class ExpertAgent:
     gated = False
 
     def __init__(self, *, alpha=1.0, init_std=0.3, use_vae=True, recon_weight=0.5,
-                 kl_weight=5e-4, action_dim=29, attention="einsum"):
+                 kl_weight=5e-4, action_dim=29, attention="einsum", vae_dtype="float32"):
         if attention not in vae_lib.ATTENTION:
             raise ValueError(f"vae_attention {attention!r}: expected one of {sorted(vae_lib.ATTENTION)}")
+        vae_lib.compute_dtype(vae_dtype)  # a clear error for an unknown name
         self.actor = Actor(action_dim=action_dim, alpha=alpha, init_std=init_std)
         self.critic = Critic()
-        self.vae = vae_lib.VAE(encoder=vae_lib.Encoder(attention=attention),
-                               decoder=vae_lib.Decoder(attention=attention))
+        self.vae = vae_lib.VAE(encoder=vae_lib.Encoder(attention=attention, dtype=vae_dtype),
+                               decoder=vae_lib.Decoder(attention=attention, dtype=vae_dtype))
         self.use_vae = use_vae
         self.recon_weight, self.kl_weight = recon_weight, kl_weight
         self.latent_dim = vae_lib.LATENT_DIM if use_vae else 0
@@ -166,6 +167,7 @@ def expert_config(groups=("walk_run",), name="expert", recipe=recipes.DEFAULT):
     c.recon_weight = 0.5
     c.kl_weight = 5e-4
     c.vae_attention = "einsum"           # how the VAE computes attention (nets.vae.ATTENTION)
+    c.vae_dtype = "float32"              # the VAE's activations: float32 or bfloat16 (nets.vae)
     c.init_std = 0.3
     c.checkpoint_every = 50
     c.max_wall_minutes = 0.0             # > 0: stop (and checkpoint) after this much training
@@ -189,7 +191,7 @@ def agent_kwargs(cfg) -> dict:
     """ExpertAgent's arguments from a config (also the baselines' agents built on it)."""
     return dict(alpha=cfg.env.alpha, init_std=cfg.init_std, use_vae=cfg.use_vae,
                 recon_weight=cfg.recon_weight, kl_weight=cfg.kl_weight,
-                attention=cfg.get("vae_attention", "einsum"))
+                attention=cfg.get("vae_attention", "einsum"), vae_dtype=cfg.get("vae_dtype", "float32"))
 
 
 def make_agent(cfg) -> ExpertAgent:
