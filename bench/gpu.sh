@@ -23,6 +23,11 @@
 #                             the synthetic library), TRAIN_ARGS (more --config.X=Y flags),
 #                             PORTABLE=1 (return RUN/portable, to continue elsewhere with
 #                             train --init_from, in place of summary.json and config.json).
+#   bench/gpu.sh abtrack      two runs of CONFIG side by side on the one GPU, runs/ab_a with
+#                             TRAIN_ARGS_A and runs/ab_b with TRAIN_ARGS_B (each at about
+#                             half speed, so this compares learning per update, not speed),
+#                             until DEADLINE_S; resumed on a warm machine like track; returns
+#                             both logs and metrics and one learning-curve PNG of the two
 #   bench/gpu.sh finish       evaluate runs/$RUN_NAME (SEEDS, default 2, the issue protocol)
 #                             and export it: report.tgz (metrics.json, table.md, plots) and
 #                             policy.tgz (policy.npz + policy.json) in $OUT
@@ -104,6 +109,30 @@ case "${1:-}" in
     else
       cp "$RUN/metrics.csv" "$RUN/summary.json" "$RUN/config.json" "$OUT/" 2>/dev/null
     fi
+    exit $rc
+    ;;
+  abtrack)
+    # two processes on one card: each may take under half its memory (XLA takes 75 % by default)
+    export XLA_PYTHON_CLIENT_MEM_FRACTION=${MEM_FRACTION:-0.45}
+    pids=
+    for v in a b; do
+      run=$PWD/runs/ab_$v
+      args=TRAIN_ARGS_$(echo $v | tr a-z A-Z)
+      resume=; ls "$run"/checkpoints/* >/dev/null 2>&1 && resume=--resume
+      mkdir -p "$run"
+      stamp "ab_$v: ${!args:-(the config as it is)} $resume"
+      (timeout -s INT "${DEADLINE_S:-500}" python -m telegate_jax.train \
+          --config "${CONFIG:-experiments/walk_run.py}" $(motions_flag) --run_dir "$run" \
+          --config.name=ab_$v --config.checkpoint_every=100 $resume ${!args:-} 2>&1 \
+          | tr '\r' '\n' | grep -v Warning >> "$OUT/train_$v.log") &
+      pids="$pids $!"
+    done
+    (while sleep 20; do for v in a b; do cp runs/ab_$v/metrics.csv "$OUT/metrics_$v.csv" 2>/dev/null; done; done) &
+    copier=$!
+    rc=0; for pid in $pids; do wait "$pid" || rc=$?; done
+    kill "$copier" 2>/dev/null
+    for v in a b; do cp runs/ab_$v/metrics.csv "$OUT/metrics_$v.csv" 2>/dev/null; tail -2 "$OUT/train_$v.log"; done
+    python -m telegate_jax.plots learning-curve runs/ab_a runs/ab_b --out "$OUT/ab_learning_curve.png"
     exit $rc
     ;;
   finish)
