@@ -124,6 +124,7 @@ def test_train_cli_smoke_run(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "checkpoint:" in proc.stdout and (out / "checkpoints" / "2").is_dir()
     assert "Waiting for previous save" not in proc.stderr     # orbax's noise stays out of the progress line
+    assert "compiling the training update" in proc.stderr     # said before the long first update
     assert "; SR " in proc.stdout                             # the in-training evaluation ran
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     assert [r["eval/sr"] != "nan" for r in rows] == [True, True]

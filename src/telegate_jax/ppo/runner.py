@@ -221,6 +221,11 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
                     purge_step=start_update * steps_per_update + 1 if start_update else None)
     stop = {"flag": False}
     previous = signal.signal(signal.SIGINT, lambda *_: stop.__setitem__("flag", True))
+    if not quiet:
+        # the first update compiles the whole training step, a minute or more of silence
+        sys.stderr.write(f"envs reset and parameters ready ({time.time() - started_at:.0f} s after start); "
+                         f"compiling the training update (its first run)...\n")
+        sys.stderr.flush()
     t_start = time.monotonic()
     last_saved = start_update
     compile_s = None
