@@ -1,6 +1,7 @@
 """Env step rate under solver caps, side by side in one process, twice (the second pass
 hits the compile cache). A variant N:L caps MJX's Newton iterations at N and the line
-search inside each at L (0: the scene's 4 and 8); the default compares the scene with
+search inside each at L (0: the scene's 4 and 8), and N:L:CONTACTS also picks the env's
+contact set (`env.contacts`: whole, lower_legs); the default compares the scene with
 Newton 3, line search 4 and 2, and both cut together.
 
     python bench/solver_cap_rate.py [--num-envs 64] [--steps 40] [--profile fast]
@@ -17,11 +18,15 @@ from telegate_jax import jax_cache
 
 
 def _variant(text):
+    parts = text.split(":")
     try:
-        newton, ls = (int(v) for v in text.split(":"))
+        if len(parts) not in (2, 3):
+            raise ValueError
+        newton, ls = int(parts[0]), int(parts[1])
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected NEWTON:LINESEARCH, e.g. 3:2") from None
-    return newton, ls
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected NEWTON:LINESEARCH[:CONTACTS], e.g. 3:2 or 0:6:lower_legs") from None
+    return newton, ls, parts[2] if len(parts) == 3 else "whole"
 
 
 def main(argv=None) -> int:
@@ -44,12 +49,14 @@ def main(argv=None) -> int:
     lib = (library.load_motions([args.motions]) if args.motions else library.default_library()).to_device()
     print(f"device {jax.devices()[0].device_kind}; {args.num_envs} envs, profile {args.profile}")
     for _ in range(2):
-        for newton, ls in args.variants:
+        for newton, ls, contacts in args.variants:
             cfg = default_config()
             cfg.profile, cfg.solver_iterations, cfg.solver_ls_iterations = args.profile, newton, ls
+            cfg.contacts = contacts
             env = TrackingEnv(cfg)
             rate, compile_s, _ = bench.bench_env(env, lib, args.num_envs, args.steps)
-            print(f"newton {env.mj_model.opt.iterations} line search {env.mj_model.opt.ls_iterations}: "
+            print(f"newton {env.mj_model.opt.iterations} line search {env.mj_model.opt.ls_iterations} "
+                  f"contacts {contacts} ({env.mj_model.npair} pairs): "
                   f"env {rate:,.0f} env steps/s (compile {compile_s:.1f} s)", flush=True)
     return 0
 

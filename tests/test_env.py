@@ -315,3 +315,65 @@ def test_solver_iterations_caps_the_mjx_solver():
     cfg.solver_iterations, cfg.solver_ls_iterations = 0, -2
     with pytest.raises(ValueError, match="solver_ls_iterations -2"):
         TrackingEnv(cfg)
+
+
+def test_lower_legs_contacts_drop_only_pairs_that_standing_never_touches():
+    """env.contacts=lower_legs: the named pairs of robot.CONTACT_SETS exist in the scene;
+    the env keeps its sole and self slots; a robot held standing by PD for 1 s moves
+    exactly as in the whole scene (the dropped pairs are apart), while a robot sunk into
+    the floor touches it with hips and thighs in the whole scene and with soles and shins
+    alone under lower_legs (the dropped pairs are really gone)."""
+    import mujoco
+    import numpy as np
+
+    from telegate_jax import robot
+    from telegate_jax.envs.tracking import scene_model
+
+    whole, legs = scene_model("whole"), scene_model("lower_legs")
+    names = {whole.pair(i).name for i in range(whole.npair)}
+    for keep in robot.CONTACT_SETS.values():
+        assert keep is None or set(keep) <= names
+    assert {legs.pair(i).name for i in range(legs.npair)} == set(robot.CONTACT_SETS["lower_legs"])
+    kp, kd = np.asarray(robot.KP), np.asarray(robot.KD)
+
+    def hold(model, qpos0, seconds):
+        d = mujoco.MjData(model)
+        d.qpos[:] = qpos0
+        for _ in range(int(seconds / model.opt.timestep)):
+            d.ctrl[:] = np.clip(kp * (robot.DEFAULT_JOINT_POS - d.qpos[7:]) - kd * d.qvel[6:],
+                                -robot.TORQUE_LIMITS, robot.TORQUE_LIMITS)
+            mujoco.mj_step(model, d)
+        return d
+
+    stand = whole.key("stand").qpos
+    a, b = hold(whole, stand, 1.0), hold(legs, stand, 1.0)
+    np.testing.assert_allclose(a.qpos, b.qpos, atol=1e-9)
+    sunk = stand.copy()
+    sunk[2] = 0.1  # the pelvis 0.1 m above the floor: hips, thighs and knees in it
+    a, b = mujoco.MjData(whole), mujoco.MjData(legs)
+    for model, d in ((whole, a), (legs, b)):
+        d.qpos[:] = sunk
+        mujoco.mj_forward(model, d)
+
+    def touching(model, d):
+        return {model.geom(int(g)).name for c in d.contact[:d.ncon] if c.dist < 0
+                for g in (c.geom1, c.geom2) if g != model.geom("floor").id}
+
+    assert {"pelvis_col", "left_thigh_col"} <= touching(whole, a)
+    assert all("foot" in n or "shin" in n for n in touching(legs, b))
+    cfg = default_config()
+    cfg.contacts = "lower_legs"
+    env, env_whole = TrackingEnv(cfg), TrackingEnv(default_config())
+    assert env.mj_model.npair == legs.npair
+    assert env.foot_slots.shape == env_whole.foot_slots.shape
+    assert env.self_slots.shape == env_whole.self_slots.shape
+    # the evaluation judges in the whole scene, whatever the run trained in
+    import ml_collections
+
+    from telegate_jax.evaluate.rollout import eval_env
+
+    assert eval_env(ml_collections.ConfigDict({"env": cfg})).mj_model.npair == whole.npair
+    assert cfg.contacts == "lower_legs"   # the run's config is left as it was
+    cfg.contacts = "feet"
+    with pytest.raises(ValueError, match="contacts 'feet'"):
+        TrackingEnv(cfg)

@@ -224,3 +224,18 @@ def g1_xml() -> Path:
 
 def scene_xml() -> Path:
     return robots_dir() / "g1" / "scene.xml"
+
+
+# The scene's explicit contact pairs (scene.xml: floor pairs; g1.xml: self pairs).
+SOLE_FLOOR_PAIRS = ("floor_left_foot_in", "floor_left_foot_out", "floor_right_foot_in",
+                    "floor_right_foot_out")
+SHIN_FLOOR_PAIRS = ("floor_left_shin", "floor_right_shin")
+SELF_PAIRS = ("left_hand_left_thigh", "right_hand_right_thigh", "foot_foot", "shin_shin")
+# Contact sets: the pairs a model keeps (None: all of them). `lower_legs` keeps the floor
+# pairs of the soles and shins and every self pair: in the 47 G1 Moves dance and karate
+# clips the shins come within 2.8 cm of the floor and every other body stays 7 cm or more
+# above it, so while a robot tracks such a motion the dropped pairs are apart. `feet`
+# (the benchmarks' lower bound) keeps the four sole pairs alone.
+CONTACT_SETS = {"whole": None,
+                "lower_legs": SOLE_FLOOR_PAIRS + SHIN_FLOOR_PAIRS + SELF_PAIRS,
+                "feet": SOLE_FLOOR_PAIRS}

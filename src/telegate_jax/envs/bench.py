@@ -43,22 +43,15 @@ import jax.numpy as jnp
 import mujoco
 
 from telegate_jax import jax_cache, robot
-from telegate_jax.envs import randomization
+from telegate_jax.envs import randomization, tracking
 from telegate_jax.envs.mjx_import import mjx
 from telegate_jax.envs.tracking import PROFILES, TrackingEnv, default_config
 
-SOLE_PAIRS = ("floor_left_foot_in", "floor_left_foot_out", "floor_right_foot_in",
-              "floor_right_foot_out")
 BREAKDOWN = ("physics", "physics+rand", "env nominal", "env no-reset", "env")
 
 
 def scene_model(profile: str, feet_only: bool = False) -> mujoco.MjModel:
-    spec = mujoco.MjSpec.from_file(str(robot.scene_xml()))
-    if feet_only:
-        for pair in list(spec.pairs):
-            if pair.name not in SOLE_PAIRS:
-                spec.delete(pair)
-    model = spec.compile()
+    model = tracking.scene_model("feet" if feet_only else "whole")
     model.opt.timestep = PROFILES[profile][0]
     return model
 

@@ -43,6 +43,7 @@ from telegate_jax.motion.library import MotionLibrary, future_indices, history_i
 
 PROFILES = {"default": (0.002, 10), "fast": (0.005, 4)}  # (physics dt, substeps) per 0.02 s
 START_FRAMES = ("first", "uniform")
+CONTACTS = ("whole", "lower_legs")  # the env's contact sets (robot.CONTACT_SETS)
 CONTROL_DT = robot.CONTROL_DT
 CRITIC_DIM = (observations.PROPRIO_DIM + observations.REF_DIM
               + observations.NUM_FUTURE * observations.REF_DIM + 3 * robot.NUM_BODIES + 2
@@ -59,6 +60,11 @@ def default_config() -> ml_collections.ConfigDict:
     # > 0: cap the line search inside each Newton iteration (0: the scene's 8). MJX runs it
     # as a fixed-length scan whose steps all execute under vmap, so every env pays the cap.
     c.solver_ls_iterations = 0
+    # contact pairs the physics computes (robot.CONTACT_SETS): "whole" every pair of the
+    # scene; "lower_legs" the floor pairs of the soles and shins and the self pairs only --
+    # what tracking a standing motion touches, for less solver work. The fall and get-up
+    # expert needs "whole"; evaluation and teleop always run the whole scene.
+    c.contacts = "whole"
     c.alpha = 1.0
     c.max_episode_steps = 500
     c.noise_scale = 1.0          # 0: noise-free observations
@@ -124,6 +130,19 @@ class State:
         return self.terminated | self.truncated
 
 
+def scene_model(contacts: str = "whole") -> mujoco.MjModel:
+    """The G1 scene with the contact pairs of `robot.CONTACT_SETS[contacts]`."""
+    if contacts not in robot.CONTACT_SETS:
+        raise ValueError(f"contacts {contacts!r}: expected one of {sorted(robot.CONTACT_SETS)}")
+    spec = mujoco.MjSpec.from_file(str(robot.scene_xml()))
+    keep = robot.CONTACT_SETS[contacts]
+    if keep is not None:
+        for pair in list(spec.pairs):
+            if pair.name not in keep:
+                spec.delete(pair)
+    return spec.compile()
+
+
 class TrackingEnv:
     def __init__(self, config: ml_collections.ConfigDict | None = None):
         self.config = config or default_config()
@@ -134,7 +153,10 @@ class TrackingEnv:
         self.physics_dt, self.substeps = PROFILES[self.config.profile]
         self.dt = CONTROL_DT
         self.max_episode_steps = int(self.config.max_episode_steps)
-        mj_model = mujoco.MjModel.from_xml_path(str(robot.scene_xml()))
+        contacts = self.config.get("contacts", "whole")
+        if contacts not in CONTACTS:
+            raise ValueError(f"contacts {contacts!r}: expected one of {CONTACTS}")
+        mj_model = scene_model(contacts)
         mj_model.opt.timestep = self.physics_dt
         for field, option in (("solver_iterations", "iterations"), ("solver_ls_iterations", "ls_iterations")):
             cap = int(self.config.get(field, 0))

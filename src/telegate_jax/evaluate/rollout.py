@@ -179,9 +179,13 @@ class Settings:
 
 
 def eval_env(run_cfg, cache: dict | None = None):
-    """A TrackingEnv with the run's env config (profile and all) but no auto-reset."""
+    """A TrackingEnv with the run's env config (profile and all) but no auto-reset, in the
+    whole scene's contacts whatever the run trained with (env.contacts), so a success is
+    judged in the full physics, as teleop runs it."""
     cfg = run_cfg.env.copy_and_resolve_references()
     cfg.auto_reset = False
+    if "contacts" in cfg:  # configs older than the setting have the whole scene already
+        cfg.contacts = "whole"
     key = ("evaluate.env", json.dumps(cfg.to_dict(), sort_keys=True, default=str))
     if cache is not None and key in cache:
         return cache[key]
