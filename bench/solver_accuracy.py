@@ -20,7 +20,7 @@ import argparse
 import json
 from pathlib import Path
 
-from solver_cap_rate import _variant
+from solver_cap_rate import _caps
 
 from telegate_jax import jax_cache
 
@@ -77,7 +77,7 @@ def main(argv=None) -> int:
     p.add_argument("--num-envs", type=int, default=32)
     p.add_argument("--steps", type=int, default=20)
     p.add_argument("--profile", default="fast")
-    p.add_argument("--variants", nargs="+", type=_variant,
+    p.add_argument("--variants", nargs="+", type=_caps,
                    default=["4:8", "4:4", "4:2", "3:8", "3:2", "2:8"], help="NEWTON:LINESEARCH caps")
     p.add_argument("--motions", default=None, help="motion files/folder/library (default: synthetic)")
     p.add_argument("--json")

@@ -17,16 +17,22 @@ import argparse
 from telegate_jax import jax_cache
 
 
-def _variant(text):
-    parts = text.split(":")
+def _caps(text):
+    """'N:L' -> (N, L): Newton and line-search caps."""
     try:
-        if len(parts) not in (2, 3):
-            raise ValueError
-        newton, ls = int(parts[0]), int(parts[1])
+        newton, ls = (int(v) for v in text.split(":"))
     except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NEWTON:LINESEARCH, e.g. 3:2") from None
+    return newton, ls
+
+
+def _variant(text):
+    """'N:L' or 'N:L:CONTACTS' -> (N, L, contacts)."""
+    parts = text.split(":")
+    if len(parts) not in (2, 3):
         raise argparse.ArgumentTypeError(
-            f"{text!r}: expected NEWTON:LINESEARCH[:CONTACTS], e.g. 3:2 or 0:6:lower_legs") from None
-    return newton, ls, parts[2] if len(parts) == 3 else "whole"
+            f"{text!r}: expected NEWTON:LINESEARCH[:CONTACTS], e.g. 3:2 or 0:6:lower_legs")
+    return (*_caps(":".join(parts[:2])), parts[2] if len(parts) == 3 else "whole")
 
 
 def main(argv=None) -> int:
