@@ -1,11 +1,13 @@
 """What the expert's networks cost per training update, at several matmul precisions,
 with either way of computing the VAE's attention (`nets.vae.ATTENTION`) and with the
 encoder's last layer on [CLS] alone (`cls`, the default) or on every token (`all`), and
-with the VAE's activations in float32 or bfloat16 (`--vae-dtype`, the config's vae_dtype).
+with the VAE's activations in float32 or bfloat16 (`--vae-dtype`, the config's vae_dtype),
+and with the reconstruction loss on a share of each minibatch (`--recon-fraction`, the
+config's vae_recon_fraction).
 
     python bench/net_precision.py --precisions float32 tensorfloat32 BF16_BF16_F32 \
         --attention einsum broadcast --encoder-last cls all --vae-dtype float32 bfloat16 \
-        [--recipe fast|paper]
+        --recon-fraction 1 0.25 [--recipe fast|paper]
 
 Times, on a recipe's shapes (fast: 8192 envs x 24 steps, 5 epochs x 4 minibatches of
 49152; paper: 32768 envs x 20 steps, 4 epochs x 32 minibatches of 20480):
@@ -86,7 +88,7 @@ def with_vae(agent, attention, encoder_last="cls", dtype="float32"):
 
 def measure(precisions, minibatch=20480, rollout_envs=32768, repeats=10, steps_per_update=128,
             unroll=20, backend=None, attentions=("einsum",), encoder_lasts=("cls",),
-            vae_dtypes=("float32",)):
+            vae_dtypes=("float32",), recon_fractions=(1.0,)):
     from telegate_jax.ppo import train
     from telegate_jax.stages import expert
 
@@ -103,11 +105,13 @@ def measure(precisions, minibatch=20480, rollout_envs=32768, repeats=10, steps_p
     opt_state = optimizer.init(params)
 
     rows, ref_grads = [], None
-    variants = [(prec, att, last, dt) for dt in vae_dtypes for last in encoder_lasts
-                for att in attentions for prec in precisions]
-    for precision, attention, last, dtype in variants:  # the first: the gradient error's reference
+    variants = [(prec, att, last, dt, frac) for frac in recon_fractions for dt in vae_dtypes
+                for last in encoder_lasts for att in attentions for prec in precisions]
+    for precision, attention, last, dtype, frac in variants:  # the first: the gradient error's reference
         variant = with_vae(expert.make_agent(cfg), attention, last, dtype)
-        name = {"precision": precision, "attention": attention, "encoder_last": last, "vae_dtype": dtype}
+        variant.recon_fraction = frac
+        name = {"precision": precision, "attention": attention, "encoder_last": last, "vae_dtype": dtype,
+                "recon_fraction": frac}
 
         def sgd(p, o, b, _prec=precision, agent=variant):
             c = cfg.copy_and_resolve_references()
@@ -159,6 +163,8 @@ def main(argv=None):
                    help="the encoder's last layer on [CLS] alone or on every token")
     p.add_argument("--vae-dtype", nargs="+", choices=["float32", "bfloat16"], default=["float32"],
                    help="the VAE's activations (nets.vae.DTYPES)")
+    p.add_argument("--recon-fraction", nargs="+", type=float, default=[1.0],
+                   help="the share of each minibatch the reconstruction loss (the decoder) runs on")
     p.add_argument("--recipe", choices=sorted(SHAPES), default="fast", help="the update's shapes")
     p.add_argument("--minibatch", type=int, help="override the recipe's minibatch")
     p.add_argument("--rollout-envs", type=int, help="override the recipe's env count")
@@ -172,13 +178,16 @@ def main(argv=None):
     minibatch, envs, steps, unroll = SHAPES[args.recipe]
     rows = measure(args.precisions, args.minibatch or minibatch, args.rollout_envs or envs,
                    args.repeats, steps, unroll, attentions=args.attention,
-                   encoder_lasts=args.encoder_last, vae_dtypes=args.vae_dtype)
+                   encoder_lasts=args.encoder_last, vae_dtypes=args.vae_dtype,
+                   recon_fractions=args.recon_fraction)
     print(f"\n{args.recipe} recipe shapes: minibatch {args.minibatch or minibatch}, "
           f"{args.rollout_envs or envs} envs, {steps} SGD steps and {unroll} rollout steps per update")
-    print(f"{'precision':<18} {'attention':<10} {'enc last':<8} {'vae':<8} {'sgd step':>9} {'fwd step':>8} "
-          f"{'learn/upd':>9} {'fwd/upd':>8} {'total/upd':>9} {'grad err':>9} {'MFLOP sgd/fwd':>14}")
+    print(f"{'precision':<18} {'attention':<10} {'enc last':<8} {'vae':<8} {'recon':>5} {'sgd step':>9} "
+          f"{'fwd step':>8} {'learn/upd':>9} {'fwd/upd':>8} {'total/upd':>9} {'grad err':>9} "
+          f"{'MFLOP sgd/fwd':>14}")
     for r in rows:
-        head = f"{r['precision']:<18} {r['attention']:<10} {r['encoder_last']:<8} {r['vae_dtype']:<8}"
+        head = (f"{r['precision']:<18} {r['attention']:<10} {r['encoder_last']:<8} {r['vae_dtype']:<8} "
+                f"{r['recon_fraction']:5.2f}")
         if "error" in r:
             print(f"{head} {r['error']}")
             continue

@@ -143,3 +143,57 @@ def test_encoder_last_layer_on_cls_alone_is_the_full_encoder_for_less_work():
         return (cost[0] if isinstance(cost, list) else cost)["flops"]
 
     assert flops(cls_only) < 0.85 * flops(full)
+
+
+def test_reconstruction_loss_on_a_fraction_is_that_subsample_of_the_full_loss():
+    """vae_recon_fraction f < 1: the decoder runs on the first f of the minibatch only;
+    its loss is exactly the per-sample reconstruction MSE (the VAE module's own forward)
+    averaged over those samples, the gradient still reaches the decoder, and XLA counts
+    fewer FLOPs for the learning loss. f = 1 is the full loss; f outside (0, 1] is refused."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from telegate_jax.envs.observations import Observation
+    from telegate_jax.nets import vae as vae_lib
+    from telegate_jax.ppo import normalizer as norm_lib
+
+    n = 64
+    rng = np.random.default_rng(0)
+    f = lambda *s: jnp.asarray(rng.normal(size=s), jnp.float32)  # noqa: E731
+    obs = Observation(proprio=f(n, 96), ref=f(n, 70), history=f(n, 5, 70), future=f(n, 3, 70),
+                      critic=f(n, 531))
+    full, quarter = expert.ExpertAgent(), expert.ExpertAgent(recon_fraction=0.25)
+    params = full.init(jax.random.PRNGKey(0), obs)
+    norm = full.update_normalizer(full.init_normalizer(obs), obs)
+    eps = vae_lib.sample_eps(jax.random.PRNGKey(1), (n,))
+    hist, target = norm_lib.normalize(norm["ref"], obs.history), norm_lib.normalize(norm["ref"], obs.future)
+    *_, recon = full.vae.apply(params["vae"], hist, eps)  # the module's forward: decoder on all
+    per_sample = np.asarray(vae_lib.reconstruction_loss(recon, target))
+    z = full._forward(params, norm, obs, eps)[-1]
+    np.testing.assert_allclose(full.reconstruction_loss(params, norm, obs, z), per_sample.mean(), rtol=1e-5)
+    np.testing.assert_allclose(quarter.reconstruction_loss(params, norm, obs, z), per_sample[:16].mean(),
+                               rtol=1e-5)
+    assert abs(per_sample[:16].mean() - per_sample.mean()) > 1e-4  # a different estimate of it
+
+    action, extras, _ = full.sample(params, norm, obs, jax.random.PRNGKey(2))
+
+    def aux(agent):
+        return lambda p: agent.evaluate(p, norm, obs, extras, action)[2]
+
+    g = jax.grad(aux(quarter))(params)["vae"]["params"]["decoder"]
+    assert sum(float(jnp.sum(x**2)) for x in jax.tree_util.tree_leaves(g)) > 0
+
+    def flops(agent):
+        cost = jax.jit(jax.grad(aux(agent))).lower(params).compile().cost_analysis()
+        return (cost[0] if isinstance(cost, list) else cost)["flops"]
+
+    assert flops(quarter) < 0.85 * flops(full)
+    cfg = expert.expert_config()
+    assert cfg.vae_recon_fraction == 1.0
+    cfg.vae_recon_fraction = 0.25
+    assert expert.make_agent(cfg).recon_fraction == 0.25
+    for bad in (0.0, 1.5):
+        cfg.vae_recon_fraction = bad
+        with pytest.raises(ValueError, match="vae_recon_fraction"):
+            expert.make_agent(cfg)

@@ -106,9 +106,8 @@ def test_each_loss_term_sends_gradient_to_the_encoder():
     def encoder_grad_norm(which):
         def loss(p):
             logp, _, _, _ = agent.evaluate(p, norm, obs, extras, action)
-            mean, log_std, mu, log_sigma, recon = agent._forward(p, norm, obs, extras["eps"])
-            target = norm_lib.normalize(norm["ref"], obs.future)
-            return {"ppo": -logp.mean(), "recon": vae_lib.reconstruction_loss(recon, target).mean(),
+            mean, log_std, mu, log_sigma, z = agent._forward(p, norm, obs, extras["eps"])
+            return {"ppo": -logp.mean(), "recon": agent.reconstruction_loss(p, norm, obs, z),
                     "kl": vae_lib.kl_divergence(mu, log_sigma).mean()}[which]
 
         g = jax.grad(loss)(params)["vae"]["params"]["encoder"]

@@ -37,16 +37,20 @@ class ExpertAgent:
     gated = False
 
     def __init__(self, *, alpha=1.0, init_std=0.3, use_vae=True, recon_weight=0.5,
-                 kl_weight=5e-4, action_dim=29, attention="einsum", vae_dtype="float32"):
+                 kl_weight=5e-4, action_dim=29, attention="einsum", vae_dtype="float32",
+                 recon_fraction=1.0):
         if attention not in vae_lib.ATTENTION:
             raise ValueError(f"vae_attention {attention!r}: expected one of {sorted(vae_lib.ATTENTION)}")
         vae_lib.compute_dtype(vae_dtype)  # a clear error for an unknown name
+        if not 0.0 < recon_fraction <= 1.0:
+            raise ValueError(f"vae_recon_fraction {recon_fraction!r}: expected a fraction in (0, 1]")
         self.actor = Actor(action_dim=action_dim, alpha=alpha, init_std=init_std)
         self.critic = Critic()
         self.vae = vae_lib.VAE(encoder=vae_lib.Encoder(attention=attention, dtype=vae_dtype),
                                decoder=vae_lib.Decoder(attention=attention, dtype=vae_dtype))
         self.use_vae = use_vae
         self.recon_weight, self.kl_weight = recon_weight, kl_weight
+        self.recon_fraction = recon_fraction
         self.latent_dim = vae_lib.LATENT_DIM if use_vae else 0
 
     # ------------------------------------------------------------ setup
@@ -81,12 +85,27 @@ class ExpertAgent:
         r = norm_lib.normalize(norm["ref"], obs.ref)
         if self.use_vae:
             hist = norm_lib.normalize(norm["ref"], obs.history)
-            mu, log_sigma, z, recon = self.vae.apply(params["vae"], hist, eps)
+            mu, log_sigma = self.vae.apply(params["vae"], hist, method=vae_lib.VAE.encode)
+            z = mu + jnp.exp(log_sigma) * eps
         else:
-            mu = log_sigma = recon = None
+            mu = log_sigma = None
             z = jnp.zeros(p.shape[:-1] + (0,))
         mean, log_std = self.actor.apply(params["actor"], p, r, z)
-        return mean, log_std, mu, log_sigma, recon
+        return mean, log_std, mu, log_sigma, z
+
+    def reconstruction_loss(self, params, norm, obs: Observation, z):
+        """The VAE's reconstruction MSE of M_t^+ from z, on the batch's first
+        `recon_fraction` of samples (all by default). The decoder serves only this loss
+        (~35 % of a learning step's FLOPs); the PPO update's minibatches are random
+        permutations of the rollout, so their first samples are a uniform subsample and
+        the loss an unbiased estimate of the full one."""
+        target = norm_lib.normalize(norm["ref"], obs.future)
+        if self.recon_fraction < 1.0:
+            z, target = z.reshape(-1, z.shape[-1]), target.reshape((-1,) + target.shape[-2:])
+            keep = max(1, round(self.recon_fraction * z.shape[0]))
+            z, target = z[:keep], target[:keep]
+        recon = self.vae.apply(params["vae"], z, method=vae_lib.VAE.decode)
+        return vae_lib.reconstruction_loss(recon, target).mean()
 
     def latent(self, params, norm, obs: Observation):
         """Deployment latent: the encoder's mean."""
@@ -116,13 +135,12 @@ class ExpertAgent:
 
     def evaluate(self, params, norm, obs: Observation, extras, action):
         """(log-prob, entropy, weighted auxiliary loss, metrics) for the PPO update."""
-        mean, log_std, mu, log_sigma, recon = self._forward(params, norm, obs, extras["eps"])
+        mean, log_std, mu, log_sigma, z = self._forward(params, norm, obs, extras["eps"])
         logp = losses.gaussian_log_prob(action, mean, log_std)
         entropy = losses.gaussian_entropy(log_std)
         if not self.use_vae:
             return logp, entropy, jnp.zeros(()), {}
-        target = norm_lib.normalize(norm["ref"], obs.future)
-        recon_loss = vae_lib.reconstruction_loss(recon, target).mean()
+        recon_loss = self.reconstruction_loss(params, norm, obs, z)
         kl = vae_lib.kl_divergence(mu, log_sigma).mean()
         aux = self.recon_weight * recon_loss + self.kl_weight * kl
         return logp, entropy, aux, {"vae/recon": recon_loss, "vae/kl": kl,
@@ -168,6 +186,7 @@ def expert_config(groups=("walk_run",), name="expert", recipe=recipes.DEFAULT):
     c.kl_weight = 5e-4
     c.vae_attention = "einsum"           # how the VAE computes attention (nets.vae.ATTENTION)
     c.vae_dtype = "float32"              # the VAE's activations: float32 or bfloat16 (nets.vae)
+    c.vae_recon_fraction = 1.0           # < 1: the reconstruction loss on that share of each minibatch
     c.init_std = 0.3
     c.checkpoint_every = 50
     c.max_wall_minutes = 0.0             # > 0: stop (and checkpoint) after this much training
@@ -191,7 +210,8 @@ def agent_kwargs(cfg) -> dict:
     """ExpertAgent's arguments from a config (also the baselines' agents built on it)."""
     return dict(alpha=cfg.env.alpha, init_std=cfg.init_std, use_vae=cfg.use_vae,
                 recon_weight=cfg.recon_weight, kl_weight=cfg.kl_weight,
-                attention=cfg.get("vae_attention", "einsum"), vae_dtype=cfg.get("vae_dtype", "float32"))
+                attention=cfg.get("vae_attention", "einsum"), vae_dtype=cfg.get("vae_dtype", "float32"),
+                recon_fraction=cfg.get("vae_recon_fraction", 1.0))
 
 
 def make_agent(cfg) -> ExpertAgent:
