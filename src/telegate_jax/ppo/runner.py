@@ -53,14 +53,19 @@ def init_state(env, agent, cfg, env_params, library, mesh, compiled=None) -> tra
     reset, update_normalizer = compiled[reset_key]
     env_state = reset(env_params, library, k_env)
     obs0 = jax.tree_util.tree_map(lambda x: x[:1], env_state.obs)
-    params = agent.init(k_agent, obs0)
+    # eagerly, flax's init compiles each of the networks' ops on its own (~250 small
+    # compiles, ~20 s on a CPU, none kept by the persistent cache); under jit it is one
+    # program that the cache keeps (the optimiser's init likewise). Agents with frozen
+    # parts read them from files in init, which jit would bake in as constants: eager.
+    init_params = agent.init if agent.frozen_keys else jax.jit(agent.init)
+    params = init_params(k_agent, obs0)
     optimizer = train.make_optimizer(cfg)
     # seed the statistics with every env's first observation: a fresh normaliser (std ~0)
     # would blow the first update's inputs up to the clip value
     normalizer = update_normalizer(agent.init_normalizer(obs0), env_state.obs)
     ts = train.TrainState(
-        params=params, opt_state=optimizer.init(train.trainable(agent, params)), normalizer=normalizer,
-        curriculum=curriculum.init(library.num_segments), env_state=env_state,
+        params=params, opt_state=jax.jit(optimizer.init)(train.trainable(agent, params)),
+        normalizer=normalizer, curriculum=curriculum.init(library.num_segments), env_state=env_state,
         policy_keys=jax.random.split(k_pol, n), key=k_train, update=jnp.zeros((), jnp.int32))
     return train.shard_state(ts, mesh)
 
