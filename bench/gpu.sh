@@ -45,6 +45,13 @@
 #   bench/gpu.sh solvercap    the env step under Newton and line-search caps, side by side
 #                             (bench/solver_cap_rate.py; VARIANTS "N:L ...", ENVS default
 #                             8192, MOTIONS)
+#   bench/gpu.sh probe        the throughput questions of one short call, in order of
+#                             worth, each cut off so that all end by DEADLINE_S (default 450)
+#                             seconds into the call: the SGD step and rollout forwards at
+#                             TF32 with the float32 / bfloat16 VAE and the reconstruction loss
+#                             on all / a quarter of each minibatch (net_precision), one
+#                             profiled update (profile), then the env step under the line-
+#                             search cap and the lower-legs contacts (solvercap)
 #
 # The machine keeps runs/ (the runs, the synthetic library in runs/data and the compilation
 # cache in runs/jaxcache) between back-to-back calls; a fresh machine starts from nothing.
@@ -168,6 +175,23 @@ case "${1:-}" in
   profile)
     python bench/profile_update.py --config "${CONFIG:-experiments/walk_run.py}" $(motions_flag) ${TRAIN_ARGS:-} \
         --json "$OUT/profile_update.json" 2>&1 | grep -v Warning | tee "$OUT/profile_update.log"
+    ;;
+  probe)
+    end=$(( $(date +%s) + ${DEADLINE_S:-450} ))
+    left() { echo $(( end - $(date +%s) )); }
+    stamp "net_precision ($(left) s left)"
+    timeout "$(( $(left) * 35 / 100 ))" python bench/net_precision.py --repeats 3 --precisions tensorfloat32 \
+        --vae-dtype float32 bfloat16 --recon-fraction 1 0.25 --json "$OUT/net_precision.json" 2>&1 \
+        | grep -v Warning | tee "$OUT/net_precision.log" | tail -7
+    stamp "profile ($(left) s left)"
+    timeout "$(( $(left) * 65 / 100 ))" python bench/profile_update.py --config "${CONFIG:-experiments/walk_run.py}" \
+        $(motions_flag) --updates 1 --top 30 --json "$OUT/profile_update.json" 2>&1 | grep -v Warning \
+        | tee "$OUT/profile_update.log" | tail -50
+    stamp "solvercap ($(left) s left)"
+    [ "$(left)" -gt 30 ] && timeout "$(left)" python bench/solver_cap_rate.py --num-envs "${ENVS:-8192}" \
+        --steps "${STEPS:-48}" --variants 0:6 0:6:lower_legs 3:6 $(motions_flag) 2>&1 | grep -v Warning \
+        | tee "$OUT/solver_cap_rate.log" | tail -8
+    stamp "probe done"
     ;;
   solvercap)
     python bench/solver_cap_rate.py --num-envs "${ENVS:-8192}" --steps "${STEPS:-48}" \
