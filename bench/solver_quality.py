@@ -13,7 +13,9 @@ so per-env randomised models pay the cap (4) where identical robots stop after ~
 holds. The line search is a fixed-length scan whose every step runs under `vmap` (its
 `cond` becomes a select), so a batch always pays `ls_iterations` of them per Newton
 iteration. This measures the tracking side only (mean tracked-body error, failures by the
-env's rule); the speed side is a GPU measurement. It asserts nothing.
+env's rule) and, per clip group, the tracking lag (the teleop report's: the reference
+shift that matches the robot best, positive when the robot trails it) with the error left
+at that shift; the speed side is a GPU measurement. It asserts nothing.
 """
 
 from __future__ import annotations
@@ -47,6 +49,8 @@ def replay(policy, clip, cap: int, ls_cap: int | None = None) -> dict:
     tracking = report["tracking"]
     return {"clip": clip.name, "cap": cap, "ls_cap": ls_cap, "seconds": tracking["ticks"] / 50.0,
             "body_mm": tracking["body_pos_mm"]["mean"], "failed_at_s": tracking["failed_at_s"],
+            "lag_ms": tracking["lag_s"] * 1e3, "at_lag_mm": tracking["lag_window_mm"]["at_lag"],
+            "unshifted_mm": tracking["lag_window_mm"]["unshifted"],
             "wall_s": time.perf_counter() - t0}
 
 
@@ -70,14 +74,21 @@ def main(argv=None) -> int:
     rows = [replay(policy, clip, cap, ls) for cap, ls in variants for clip in clips]
     print(f"{len(clips)} clips ({sum(c.joint_pos.shape[0] / c.fps for c in clips):.0f} s), "
           f"policy {Path(args.policy).name}")
-    print("| Newton cap | line-search cap | mean tracked-body error (mm) | clips failed | replay wall (s) |")
-    print("|---:|---:|---:|---:|---:|")
+    print("| Newton cap | line-search cap | clips | mean tracked-body error (mm) | clips failed | "
+          "lag (ms) | error unshifted -> at the lag (mm, lag window) | replay wall (s) |")
+    print("|---:|---:|---|---:|---:|---:|---:|---:|")
     for i in range(len(variants)):
         mine = rows[i * len(clips):(i + 1) * len(clips)]
-        err = np.average([r["body_mm"] for r in mine], weights=[r["seconds"] for r in mine])
-        failed = sum(r["failed_at_s"] is not None for r in mine)
-        print(f"| {mine[0]['cap']} | {mine[0]['ls_cap']} | {err:.1f} | {failed} / {len(mine)} | "
-              f"{sum(r['wall_s'] for r in mine):.1f} |")
+        groups = sorted({r["clip"].split("_")[0] for r in mine})
+        for group in groups + ["all"]:
+            part = [r for r in mine if group == "all" or r["clip"].split("_")[0] == group]
+            mean = lambda k, part=part: np.average([r[k] for r in part],  # noqa: E731
+                                                   weights=[r["seconds"] for r in part])
+            failed = sum(r["failed_at_s"] is not None for r in part)
+            print(f"| {mine[0]['cap']} | {mine[0]['ls_cap']} | {group} | {mean('body_mm'):.1f} | "
+                  f"{failed} / {len(part)} | {mean('lag_ms'):.0f} | {mean('unshifted_mm'):.1f} -> "
+                  f"{mean('at_lag_mm'):.1f} | "
+                  f"{sum(r['wall_s'] for r in part):.1f} |")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
     return 0

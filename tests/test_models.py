@@ -48,6 +48,10 @@ def test_the_shipped_walk_run_expert_tracks_a_walk_in_the_numpy_teleop_loop(walk
     assert tracking["ticks"] >= int(SECONDS * 50) - 2
     assert tracking["body_pos_mm"]["mean"] < 60.0, tracking
     assert report["nonfinite_actions"] == 0
+    # the lag is searched within +-0.2 s; the best shift never matches worse than none
+    assert abs(tracking["lag_s"]) <= loop.MAX_LAG_S + 1e-9
+    assert tracking["lag_window_mm"]["at_lag"] <= tracking["lag_window_mm"]["unshifted"]
+    assert "lag" in loop.format_report(report)
 
 
 def test_the_loop_reports_when_the_robot_fails(walk_clip):

@@ -170,6 +170,23 @@ def test_streamed_reference_matches_the_library_frames(clip):
     assert lag < 0.02
 
 
+def test_tracking_lag_finds_the_delay_of_a_delayed_copy():
+    """A robot that replays the reference 3 ticks late (or 2 early), with noise, has that
+    lag; the error at the found shift is the noise's, the unshifted one is larger; too few
+    frames for the shifts give None."""
+    rng = np.random.default_rng(0)
+    t = np.arange(260) * 0.02
+    freq, phase = rng.uniform(0.5, 2.0, (14, 3)), rng.uniform(0, 2 * np.pi, (14, 3))
+    ref = 0.2 * np.sin(2 * np.pi * freq * t[:, None, None] + phase)
+    for shift in (3, -2, 0):
+        robot_local = np.roll(ref, shift, axis=0)[20:-20] + rng.normal(0, 1e-3, (220, 14, 3))
+        lag, at_lag, unshifted = loop.tracking_lag(robot_local, ref[20:-20], max_shift=10)
+        assert lag == shift
+        assert at_lag < 2e-3 and at_lag <= unshifted
+        assert (unshifted > 5e-3) == (shift != 0)
+    assert loop.tracking_lag(ref[:20], ref[:20], max_shift=10) is None
+
+
 def test_targets_reaching_the_pd_are_clamped_and_filtered(policy_dir):
     meta = json.loads((policy_dir / "policy.json").read_text())
     sim = loop.Simulator(meta)

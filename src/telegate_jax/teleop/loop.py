@@ -19,11 +19,15 @@ observation, policy), and the whole tick with physics; tracking error = mean ove
 tracked bodies of the position error relative to the pelvis, in the pelvis frame (the
 env's error/body_pos and E_mpjpe), against the reference of the tick, i.e. after the
 physics of the previous tick (the env's convention), plus the mean joint error; the
-expert in use; ticks that overran their 20 ms slot (--realtime).
+expert in use; ticks that overran their 20 ms slot (--realtime). The tracking lag: the
+shift of the reference, within +-`MAX_LAG_S`, at which the robot's pelvis-frame bodies
+match it best over the last `LAG_WINDOW_S` (positive: the robot trails the reference);
+a lag is error that anticipation, not posture, would remove.
 """
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 import math
@@ -50,6 +54,10 @@ class LoopConfig:
     live_every: float = 1.0             # s between live report lines; 0: none
     render: str | None = None           # mp4 path
     render_fps: int = 25
+
+
+MAX_LAG_S = 0.2        # the shifts searched for the tracking lag: 10 ticks either way
+LAG_WINDOW_S = 300.0   # the lag is measured over the last 5 minutes (bounded memory)
 
 
 def lowpass_coefficient(cutoff_hz: float, dt: float) -> float:
@@ -110,9 +118,21 @@ def body_errors(robot_pos, robot_quat, ref_pos, ref_quat) -> np.ndarray:
                           - deploy.body_pos_local(ref_pos, ref_quat), axis=-1)
 
 
-def body_error(robot_pos, robot_quat, ref_pos, ref_quat, bodies=robot.TRACKED_BODIES) -> float:
-    """Mean position error (m) of `bodies` relative to the pelvis, each in its pelvis frame."""
-    return float(body_errors(robot_pos, robot_quat, ref_pos, ref_quat)[bodies].mean())
+def tracking_lag(robot_local, ref_local, max_shift: int):
+    """The shift k in [-max_shift, max_shift] that minimises the mean over the frames of
+    |robot_local[i] - ref_local[i - k]| (the mean tracked-body error with the reference
+    delayed by k ticks; k > 0: the robot trails it), over the frames that every shift can
+    compare. (T, bodies, 3) each -> (k, error at k, error at 0), or None when T leaves no
+    frame to compare."""
+    robot_local, ref_local = np.asarray(robot_local), np.asarray(ref_local)
+    n = len(robot_local) - 2 * max_shift
+    if n < 1:
+        return None
+    robot_mid = robot_local[max_shift:max_shift + n]
+    errs = [np.linalg.norm(robot_mid - ref_local[max_shift - k:max_shift - k + n], axis=-1).mean()
+            for k in range(-max_shift, max_shift + 1)]
+    k = int(np.argmin(errs))
+    return k - max_shift, float(errs[k]), float(errs[max_shift])
 
 
 def failed(robot_pos, robot_quat, ref_pos, ref_quat, body_threshold=0.5, shoulder_threshold=0.3) -> bool:
@@ -161,6 +181,8 @@ class TeleopLoop:
         self.failed_at = None   # s since the first reference frame, by the env's termination rule
         self.frames, self.ref_frames = [], []  # robot and reference qpos per video frame
         self.ref_qpos = self.sim.data.qpos.copy()
+        # pelvis-frame positions of the tracked bodies, robot and reference, for the lag
+        self.local = collections.deque(maxlen=int(round(LAG_WINDOW_S / self.dt)))
 
     # ------------------------------------------------------------ one tick
 
@@ -191,7 +213,11 @@ class TeleopLoop:
             rp, rq = self.sim.body_state()
             if self.failed_at is None and failed(rp, rq, ref_pos, ref_quat, *self.thresholds):
                 self.failed_at = len(self.log["error"]) * self.dt
-            self.log["error"].append(body_error(rp, rq, ref_pos, ref_quat))
+            tracked = np.asarray(robot.TRACKED_BODIES)
+            robot_local = deploy.body_pos_local(rp, rq)[tracked]
+            ref_local = deploy.body_pos_local(ref_pos, ref_quat)[tracked]
+            self.local.append((robot_local.astype(np.float32), ref_local.astype(np.float32)))
+            self.log["error"].append(float(np.linalg.norm(robot_local - ref_local, axis=-1).mean()))
             self.log["joint_error"].append(float(np.abs(d.qpos[7:] - ref.pose.joint_pos).mean()))
             self.log["root_height"].append(float(d.qpos[2]))
         self.placed = True
@@ -270,6 +296,8 @@ class TeleopLoop:
         stats["stale_events"] = self.stream.stale_events
         ms = lambda x: {k: (v * 1e3 if v is not None else None) for k, v in _pct(x).items()}  # noqa: E731
         joint = self.log["joint_error"]
+        max_shift = int(round(MAX_LAG_S / self.dt))
+        lag = tracking_lag(*map(np.asarray, zip(*self.local)), max_shift) if self.local else None
         return {
             "ticks": ticks, "seconds": ticks * self.dt, "realtime": self.cfg.realtime,
             "latency_ms": ms(self.log["latency"]), "tick_ms": ms(self.log["tick"]),
@@ -279,6 +307,9 @@ class TeleopLoop:
                                          "max": float(err.max()) if err.size else None},
                          "joint_rad": float(np.mean(joint)) if joint else None,
                          "ticks": int(err.size), "failed_at_s": self.failed_at,
+                         "lag_s": None if lag is None else lag[0] * self.dt,
+                         "lag_window_mm": None if lag is None else {"at_lag": lag[1] * 1e3,
+                                                                    "unshifted": lag[2] * 1e3},
                          "thresholds_m": {"body": self.thresholds[0], "shoulder": self.thresholds[1]}},
             "experts": usage, "switches": switches, "modes": modes,
             "final_mode": self.log["mode"][-1] if self.log["mode"] else None,
@@ -305,7 +336,10 @@ def format_report(r: dict) -> str:
         f"{f(tr['body_pos_mm']['p95'], '.1f')} p95, {f(tr['body_pos_mm']['max'], '.1f')} max; "
         f"joints {f(tr['joint_rad'], '.4f')} rad; "
         + ("never failed" if tr["failed_at_s"] is None else f"FAILED at {tr['failed_at_s']:.2f} s")
-        + " (the env's termination rule)",
+        + " (the env's termination rule)"
+        + ("" if tr.get("lag_s") is None else
+           f"; lag {tr['lag_s'] * 1e3:+.0f} ms (body {tr['lag_window_mm']['at_lag']:.1f} mm at that "
+           f"shift, {tr['lag_window_mm']['unshifted']:.1f} unshifted)"),
         "  experts: " + ", ".join(f"{g} {100 * v:.0f}%" for g, v in r["experts"].items())
         + f"; switches {r['switches']}; modes {r['modes']}",
     ]
