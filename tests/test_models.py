@@ -96,15 +96,19 @@ def test_the_simulator_takes_the_solver_cap_the_policy_was_trained_under():
 
 
 def test_solver_quality_bench_replays_under_each_cap(capsys):
-    """bench/solver_quality.py: one row per cap, the shipped expert tracking unseen clips."""
+    """bench/solver_quality.py: a row per cap and clip group (and all clips), the shipped
+    expert tracking unseen clips, with a lag inside the searched +-0.2 s."""
     from conftest import bench_module
 
     assert bench_module("solver_quality").main(["--minutes", "0.2", "--caps", "4", "3",
                                                 "--ls-caps", "2"]) == 0
-    rows = [ln.split("|")[1:4] for ln in capsys.readouterr().out.splitlines()
+    rows = [[c.strip() for c in ln.split("|")[1:7]] for ln in capsys.readouterr().out.splitlines()
             if ln.startswith(("| 4 |", "| 3 |"))]
-    assert [(int(n), int(ls)) for n, ls, _ in rows] == [(4, 8), (3, 8), (4, 2)]
-    assert all(float(mm) < 80.0 for _, _, mm in rows), rows   # mm: all still track
+    every = [r for r in rows if r[2] == "all"]
+    assert [(int(r[0]), int(r[1])) for r in every] == [(4, 8), (3, 8), (4, 2)]
+    assert len(rows) > len(every)                                   # the groups' rows too
+    assert all(float(r[3]) < 80.0 for r in every), rows             # mm: all still track
+    assert all(abs(float(r[5])) <= 200 for r in rows), rows         # lag (ms)
 
 
 def test_solver_accuracy_bench_is_exact_at_the_converged_caps_and_worse_below(capsys):
