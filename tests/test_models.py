@@ -52,6 +52,13 @@ def test_the_shipped_walk_run_expert_tracks_a_walk_in_the_numpy_teleop_loop(walk
     assert abs(tracking["lag_s"]) <= loop.MAX_LAG_S + 1e-9
     assert tracking["lag_window_mm"]["at_lag"] <= tracking["lag_window_mm"]["unshifted"]
     assert "lag" in loop.format_report(report)
+    # per tracked body: the pelvis is its own frame's origin; the bodies' means average to
+    # the overall mean (every tick weighs every body alike)
+    per_body = tracking["per_body_mm"]
+    assert list(per_body) == [robot.BODY_NAMES[b] for b in robot.TRACKED_BODIES]
+    assert per_body["pelvis"] < 1e-3
+    assert np.mean(list(per_body.values())) == pytest.approx(tracking["body_pos_mm"]["mean"], rel=1e-4)
+    assert "worst bodies" in loop.format_report(report)
 
 
 def test_the_loop_reports_when_the_robot_fails(walk_clip):
@@ -122,3 +129,43 @@ def test_solver_accuracy_bench_is_exact_at_the_converged_caps_and_worse_below(ca
             for ln in capsys.readouterr().out.splitlines() if ln.startswith(("| 100 |", "| 1 |"))}
     assert rows[(100, 50)] == 0.0
     assert rows[(1, 1)] > 1e-3, rows
+
+
+
+def test_swing_stats_recover_the_offset_lag_and_gain_of_a_known_response():
+    """bench/tracking_breakdown.py: a robot joint that swings half as far as the reference,
+    3 ticks late and 0.1 rad off gives offset 0.1, lag 3 and gain 0.5; a copy gives 0, 0, 1."""
+    from conftest import bench_module
+
+    swing_stats = bench_module("tracking_breakdown").swing_stats
+    t = np.arange(400) * 0.02
+    ref = np.stack([np.sin(2 * np.pi * 1.25 * t), 0.3 * np.cos(2 * np.pi * 0.5 * t)], axis=1)
+    late = np.vstack([np.repeat(ref[:1], 3, axis=0), ref[:-3]])
+    stats = swing_stats([0.5 * late + 0.1], [ref], max_shift=10)
+    assert stats["lag"].tolist() == [3, 3]
+    np.testing.assert_allclose(stats["gain_at_lag"], 0.5, atol=1e-3)
+    np.testing.assert_allclose(stats["offset"], 0.1, atol=0.01)
+    np.testing.assert_allclose(stats["ref_std"], ref.std(0))
+    np.testing.assert_allclose(stats["robot_std"], 0.5 * late.std(0))
+    assert (stats["error_at_lag"] < stats["shape_error"]).all()
+    copy = swing_stats([ref], [ref], max_shift=10)
+    assert copy["lag"].tolist() == [0, 0] and np.allclose(copy["gain_at_lag"], 1.0)
+    assert np.allclose(copy["offset"], 0.0) and np.allclose(copy["abs_error"], 0.0)
+
+
+def test_tracking_breakdown_bench_tables_the_shipped_expert(capsys):
+    """bench/tracking_breakdown.py on the shipped expert: a row per tracked body (the
+    pelvis at 0, the rest tracking) and a row per joint in every joint table."""
+    from conftest import bench_module
+
+    assert bench_module("tracking_breakdown").main(["--minutes", "0.2"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    names = [robot.BODY_NAMES[b] for b in robot.TRACKED_BODIES]
+    bodies = {ln.split("|")[1].strip(): ln.split("|")[2:-1] for ln in out
+              if ln.startswith(tuple(f"| {n} |" for n in names))}
+    assert list(bodies) == names and float(bodies["pelvis"][-1]) == 0.0
+    assert 5.0 < np.mean([float(v[-1]) for v in bodies.values()]) < 80.0
+    tables = sum(ln.startswith("| joint |") for ln in out)
+    joint_rows = tuple(f"| {n.removesuffix('_joint')} |" for n in robot.JOINT_NAMES)
+    joints = [ln for ln in out if ln.startswith(joint_rows)]
+    assert tables >= 1 and len(joints) == tables * robot.NUM_JOINTS

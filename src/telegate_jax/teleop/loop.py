@@ -18,7 +18,8 @@ Measured per tick: latency = newest frame read -> PD target ready (poll, referen
 observation, policy), and the whole tick with physics; tracking error = mean over the
 tracked bodies of the position error relative to the pelvis, in the pelvis frame (the
 env's error/body_pos and E_mpjpe), against the reference of the tick, i.e. after the
-physics of the previous tick (the env's convention), plus the mean joint error; the
+physics of the previous tick (the env's convention), and per tracked body (`per_body_mm`:
+where the error sits), plus the mean joint error; the
 expert in use; ticks that overran their 20 ms slot (--realtime). The tracking lag: the
 shift of the reference, within +-`MAX_LAG_S`, at which the robot's pelvis-frame bodies
 match it best over the last `LAG_WINDOW_S` (positive: the robot trails the reference);
@@ -183,6 +184,7 @@ class TeleopLoop:
         self.ref_qpos = self.sim.data.qpos.copy()
         # pelvis-frame positions of the tracked bodies, robot and reference, for the lag
         self.local = collections.deque(maxlen=int(round(LAG_WINDOW_S / self.dt)))
+        self.body_error_sum = np.zeros(len(robot.TRACKED_BODIES))  # m, per tracked body, all ticks
 
     # ------------------------------------------------------------ one tick
 
@@ -217,7 +219,9 @@ class TeleopLoop:
             robot_local = deploy.body_pos_local(rp, rq)[tracked]
             ref_local = deploy.body_pos_local(ref_pos, ref_quat)[tracked]
             self.local.append((robot_local.astype(np.float32), ref_local.astype(np.float32)))
-            self.log["error"].append(float(np.linalg.norm(robot_local - ref_local, axis=-1).mean()))
+            per_body = np.linalg.norm(robot_local - ref_local, axis=-1)
+            self.body_error_sum += per_body
+            self.log["error"].append(float(per_body.mean()))
             self.log["joint_error"].append(float(np.abs(d.qpos[7:] - ref.pose.joint_pos).mean()))
             self.log["root_height"].append(float(d.qpos[2]))
         self.placed = True
@@ -306,6 +310,8 @@ class TeleopLoop:
                                          "p95": float(np.percentile(err, 95)) if err.size else None,
                                          "max": float(err.max()) if err.size else None},
                          "joint_rad": float(np.mean(joint)) if joint else None,
+                         "per_body_mm": {robot.BODY_NAMES[b]: float(e) * 1e3 / err.size for b, e in
+                                         zip(robot.TRACKED_BODIES, self.body_error_sum)} if err.size else {},
                          "ticks": int(err.size), "failed_at_s": self.failed_at,
                          "lag_s": None if lag is None else lag[0] * self.dt,
                          "lag_window_mm": None if lag is None else {"at_lag": lag[1] * 1e3,
@@ -340,6 +346,9 @@ def format_report(r: dict) -> str:
         + ("" if tr.get("lag_s") is None else
            f"; lag {tr['lag_s'] * 1e3:+.0f} ms (body {tr['lag_window_mm']['at_lag']:.1f} mm at that "
            f"shift, {tr['lag_window_mm']['unshifted']:.1f} unshifted)"),
+        *([] if not tr.get("per_body_mm") else
+          ["  worst bodies: " + ", ".join(f"{name.removesuffix('_link')} {mm:.1f} mm" for name, mm in
+                                          sorted(tr["per_body_mm"].items(), key=lambda x: -x[1])[:4])]),
         "  experts: " + ", ".join(f"{g} {100 * v:.0f}%" for g, v in r["experts"].items())
         + f"; switches {r['switches']}; modes {r['modes']}",
     ]
