@@ -13,9 +13,11 @@ offset (robot - reference), the mean absolute error, and the swing's shape with 
 clip's offset removed: its error unshifted, the reference shift (within +-0.2 s, positive
 when the robot trails) that matches it best, the error there and the swing's gain at that
 shift (least squares: 1 tracks the amplitude, 0.5 swings half as far), these three only
-where the reference swings at least 2 degrees. An offset is a
-posture bias, a lag is timing, a gain below 1 a swing the robot cuts short. It asserts
-nothing.
+where the reference swings at least 2 degrees; and the policy's residual (PD target -
+reference, at most alpha by the actor's tanh): its 95th percentile and the share of ticks
+at 90 % of alpha or more. An offset is a posture bias, a lag is timing, a gain below 1 a
+swing the robot cuts short, and a residual at its bound a correction the policy cannot
+make larger. It asserts nothing.
 """
 
 from __future__ import annotations
@@ -38,17 +40,21 @@ MIN_SWING_DEG = 2.0  # below this reference swing, a lag and a gain mean nothing
 
 class RecordingLoop(loop.TeleopLoop):
     """The teleop loop, keeping the robot's and the reference's joint positions of every
-    tick the way the loop compares them (the robot after the previous tick's physics)."""
+    tick the way the loop compares them (the robot after the previous tick's physics),
+    and each tick's residual (its PD target - its reference)."""
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self.joint_pairs = []
+        self.residuals = []
 
     def tick(self, now: float):
         robot_q, placed = self.sim.data.qpos[7:].copy(), self.placed
         super().tick(now)
         if placed:
             self.joint_pairs.append((robot_q, self.ref_qpos[7:].copy()))
+        if self.placed:
+            self.residuals.append(self.prev_target - self.ref_qpos[7:])
 
 
 def swing_stats(robot_q: list, ref_q: list, max_shift: int) -> dict:
@@ -76,6 +82,13 @@ def swing_stats(robot_q: list, ref_q: list, max_shift: int) -> dict:
     return out
 
 
+def residual_stats(residuals, alpha: float) -> dict:
+    """Per joint over (T, J) residuals: the 95th percentile of |residual| and the share of
+    ticks at 90 % of the bound alpha or more (the actor's tanh never reaches alpha)."""
+    r = np.abs(np.asarray(residuals, np.float64))
+    return {"residual_p95": np.percentile(r, 95, axis=0), "at_bound": (r >= 0.9 * alpha).mean(0)}
+
+
 def replay(policy, clip) -> dict:
     src = source.FileSource(clip.root_pos, clip.root_quat, clip.joint_pos, clip.fps, clip.name)
     teleop = RecordingLoop(policy, src, loop.LoopConfig(live_every=0.0))
@@ -83,7 +96,8 @@ def replay(policy, clip) -> dict:
     robot_q, ref_q = (np.array(x) for x in zip(*teleop.joint_pairs))
     return {"clip": clip.name, "group": clip.name.split("_")[0], "seconds": tracking["ticks"] * teleop.dt,
             "failed_at_s": tracking["failed_at_s"], "per_body_mm": tracking["per_body_mm"],
-            "robot_q": robot_q, "ref_q": ref_q, "dt": teleop.dt}
+            "robot_q": robot_q, "ref_q": ref_q, "residual": np.array(teleop.residuals),
+            "alpha": policy.alpha, "dt": teleop.dt}
 
 
 def group_tables(rows: list, max_lag_s: float = loop.MAX_LAG_S) -> dict:
@@ -100,6 +114,7 @@ def group_tables(rows: list, max_lag_s: float = loop.MAX_LAG_S) -> dict:
             dt = ok[0]["dt"]
             stats = swing_stats([r["robot_q"] for r in ok], [r["ref_q"] for r in ok],
                                 int(round(max_lag_s / dt)))
+            stats.update(residual_stats(np.concatenate([r["residual"] for r in ok]), ok[0]["alpha"]))
             joints = {name: {k: float(v[j]) for k, v in stats.items()}
                       for j, name in enumerate(robot.JOINT_NAMES)}
             for v in joints.values():
@@ -125,15 +140,15 @@ def print_tables(tables: dict) -> None:
         print(f"\n{group}: per joint (deg), the clips the robot never failed; the swing's shape with "
               "each clip's offset removed")
         print("| joint | reference swing | robot swing | offset | abs error | shape error unshifted | "
-              "lag (ms) | shape error at the lag | gain at the lag |")
-        print("|---|" + "---:|" * 8)
+              "lag (ms) | shape error at the lag | gain at the lag | residual p95 | ticks at the bound |")
+        print("|---|" + "---:|" * 10)
         for name, v in joints.items():
             swings = deg(v["ref_std"]) >= MIN_SWING_DEG
             lagged = (f"{v['lag_ms']:+.0f} | {deg(v['error_at_lag']):.2f} | {v['gain_at_lag']:.2f}"
                       if swings else "- | - | -")
             print(f"| {name.removesuffix('_joint')} | {deg(v['ref_std']):.1f} | {deg(v['robot_std']):.1f} | "
                   f"{deg(v['offset']):+.2f} | {deg(v['abs_error']):.2f} | {deg(v['shape_error']):.2f} | "
-                  f"{lagged} |")
+                  f"{lagged} | {deg(v['residual_p95']):.1f} | {100 * v['at_bound']:.1f} % |")
 
 
 def main(argv=None) -> int:

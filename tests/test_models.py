@@ -153,6 +153,21 @@ def test_swing_stats_recover_the_offset_lag_and_gain_of_a_known_response():
     assert np.allclose(copy["offset"], 0.0) and np.allclose(copy["abs_error"], 0.0)
 
 
+def test_residual_stats_count_the_ticks_at_the_actors_bound():
+    """bench/tracking_breakdown.py: a residual at 0.95 alpha on a quarter of the ticks is at
+    the bound a quarter of the time; 0.89 alpha never is; the sign does not matter."""
+    from conftest import bench_module
+
+    residual_stats = bench_module("tracking_breakdown").residual_stats
+    r = np.zeros((400, 3))
+    r[:100, 0] = 0.95 * 1.5
+    r[100:200, 1] = -0.95 * 1.5
+    r[:, 2] = 0.89 * 1.5
+    stats = residual_stats(r, alpha=1.5)
+    np.testing.assert_allclose(stats["at_bound"], [0.25, 0.25, 0.0])
+    np.testing.assert_allclose(stats["residual_p95"], [1.425, 1.425, 1.335])
+
+
 def test_tracking_breakdown_bench_tables_the_shipped_expert(capsys):
     """bench/tracking_breakdown.py on the shipped expert: a row per tracked body (the
     pelvis at 0, the rest tracking) and a row per joint in every joint table."""
@@ -169,3 +184,6 @@ def test_tracking_breakdown_bench_tables_the_shipped_expert(capsys):
     joint_rows = tuple(f"| {n.removesuffix('_joint')} |" for n in robot.JOINT_NAMES)
     joints = [ln for ln in out if ln.startswith(joint_rows)]
     assert tables >= 1 and len(joints) == tables * robot.NUM_JOINTS
+    at_bound = [float(ln.split("|")[-2].strip().removesuffix("%")) for ln in joints]
+    residual = [float(ln.split("|")[-3]) for ln in joints]
+    assert all(0.0 <= v <= 100.0 for v in at_bound) and 0.0 < max(residual) < 57.3
