@@ -40,6 +40,7 @@ from telegate_jax import jax_cache  # noqa: E402
 
 _INSTR = re.compile(r'^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=.*?metadata=\{[^}]*?op_name="([^"]*)"')
 _WRAPPER = re.compile(r"[\w]+\(")
+_METHOD = re.compile(r"/([A-Z]\w*)\.\w+/")   # flax's "Module.method" name-stack entry
 _GEMM = re.compile(r"gemm|cutlass|xmma|cublas|sm\d+_.*mma|dot", re.IGNORECASE)
 PARTS = (("physics", "physics"), ("env", "env (not physics)"), ("VAE/encoder", "VAE encoder"),
          ("VAE/decoder", "VAE decoder"), ("Actor", "actor"), ("Critic", "critic"))
@@ -57,8 +58,10 @@ def op_names(hlo_text: str) -> dict:
 
 def classify(op_name: str) -> tuple[str, str, str]:
     """(phase, part, direction) of an op from its name-stack path."""
-    # "transpose(jvp(VAE))/encoder/..." -> "/VAE/encoder/...": drop the transformations
+    # "transpose(jvp(VAE.encode))/encoder/..." -> "/VAE/encoder/...": drop the
+    # transformations and the method of a flax `apply(..., method=M.f)`
     path = "/" + _WRAPPER.sub("", op_name).replace(")", "") + "/"
+    path = _METHOD.sub(r"/\1/", path)
     phase = next((p for p in ("rollout", "gae", "learn") if f"/{p}/" in path), "other")
     part = next((label for key, label in PARTS if f"/{key}/" in path), "")
     if not part:

@@ -226,6 +226,8 @@ def test_profile_update_attributes_device_time_to_phases_and_parts(tmp_path):
     """bench/profile_update.py's reading of a jax.profiler trace: an actor's gradient traced
     under the `learn` scope is found as learn / actor, forward and backward; the busy time
     is the union of the kernels' intervals, never more than their sum."""
+    import collections
+
     import jax
     import jax.numpy as jnp
     from conftest import bench_module
@@ -239,6 +241,27 @@ def test_profile_update_attributes_device_time_to_phases_and_parts(tmp_path):
         "rollout", "physics", "forward")
     assert prof.classify("jit(u)/learn/while/transpose(jvp(VAE))/decoder/Dense_0/dot") == (
         "learn", "VAE decoder", "backward")
+
+    # the VAE as the expert agent calls it (`apply(..., method=VAE.encode / VAE.decode)`):
+    # every op of its compiled gradient lands on the encoder or the decoder
+    from telegate_jax.nets import vae
+
+    model = vae.VAE()
+    hist, eps = jnp.zeros((2, 5, 70)), jnp.zeros((2, vae.LATENT_DIM))
+    vae_params = model.init(jax.random.PRNGKey(0), hist, eps)
+
+    def vae_loss(p, hist):
+        mu, _ = model.apply(p, hist, method=vae.VAE.encode)
+        return jnp.sum(model.apply(p, mu, method=vae.VAE.decode) ** 2)
+
+    with jax.named_scope("learn"):
+        hlo = jax.jit(jax.grad(vae_loss)).lower(vae_params, hist).compile().as_text()
+    parts = collections.Counter(prof.classify(n)[1:] for n in prof.op_names(hlo).values()
+                                if "VAE" in n)
+    assert parts[("VAE encoder", "forward")] and parts[("VAE encoder", "backward")]
+    assert parts[("VAE decoder", "forward")] and parts[("VAE decoder", "backward")]
+    assert set(parts) == {(f"VAE {c}", d) for c in ("encoder", "decoder")
+                          for d in ("forward", "backward")}
 
     actor = policy.Actor(hidden=(64, 64))
     x = jnp.ones((256, 40))
