@@ -232,6 +232,68 @@ def test_curriculum_samples_in_the_formula_ratio():
     assert float(curriculum.weights(cap, jnp.array([1.0]))[0]) == pytest.approx(20.0)
 
 
+
+def test_start_bins_follow_the_failure_hazard_not_the_visit_count():
+    """Two segments of 230 and 120 frames, bins of 50 frames, starts at least 20 frames
+    before the end: fresh, the bins weigh by their startable frames (uniform over frames);
+    after one update in which bins 1 and 3 of segment 0 fail at the same rate per step,
+    though bin 1 saw ten times the steps, those two bins carry the adaptive share equally."""
+    seg_length, fpb, min_rem, u = jnp.array([230, 120]), 50, 20, 0.1
+    cur = curriculum.init(2, curriculum.num_bins(seg_length, 50.0, 1.0))
+    assert cur.bin_hazard.shape == (2, 5)
+    fresh = np.exp(np.asarray(curriculum.start_bin_log_weights(cur, seg_length, fpb, min_rem, u)))
+    frames = np.array([[50, 50, 50, 50, 10], [50, 50, 0, 0, 0]], float)  # room 210 and 100
+    np.testing.assert_allclose(fresh, frames / frames.sum(1, keepdims=True), rtol=1e-6)
+    # segment 0: 1000 steps in bin 1 (100 failed), 100 in bin 3 (10 failed), 100 in bin 0
+    local = np.concatenate([np.full(1000, 60), np.full(100, 160), np.full(100, 5)])
+    failed = np.zeros(1200, bool)
+    failed[:100] = True
+    failed[1000:1010] = True
+    cur = curriculum.update_bins(cur, jnp.zeros(1200, jnp.int32), jnp.asarray(local), jnp.asarray(failed),
+                                 fpb, ema=0.5)
+    np.testing.assert_allclose(cur.bin_hazard[0], [0.0, 0.05, 0.0, 0.05, 0.0], atol=1e-7)
+    assert not np.asarray(cur.bin_hazard[1]).any()
+    p = np.exp(np.asarray(curriculum.start_bin_log_weights(cur, seg_length, fpb, min_rem, u)))
+    uniform0 = frames[0] / frames[0].sum()
+    np.testing.assert_allclose(p[0], (1 - u) * np.array([0, 0.5, 0, 0.5, 0]) + u * uniform0, rtol=1e-6)
+    np.testing.assert_allclose(p[1], frames[1] / frames[1].sum(), rtol=1e-6)  # no failure yet
+    # draws: bins in their weights' ratio, every offset inside its bin and the room
+    keys = jax.random.split(jax.random.PRNGKey(3), 40_000)
+    logw = curriculum.start_bin_log_weights(cur, seg_length, fpb, min_rem, u)[0]
+    offsets = np.asarray(jax.vmap(curriculum.sample_start, in_axes=(0, None, None, None))(
+        keys, logw, 210, fpb))
+    assert offsets.min() >= 0 and offsets.max() < 210
+    np.testing.assert_allclose(np.bincount(offsets // fpb, minlength=5) / len(offsets), p[0], atol=0.01)
+    assert offsets[offsets >= 200].size and (offsets[offsets // fpb == 4] < 210).all()
+    with pytest.raises(ValueError, match="start_bin_seconds"):
+        curriculum.bin_frames(50.0, 0.0)
+
+
+
+def test_adaptive_start_frames_come_from_the_weighted_bins(lib):
+    """env.start_frame = "adaptive": fresh, episodes start all over their segments' startable
+    frames; with every segment's weight on bin 2 (frames 100-149), only there."""
+    cfg = default_config()
+    cfg.start_frame = "adaptive"
+    env = TrackingEnv(cfg)
+    params, dlib = env.default_params(lib), lib.to_device()
+    reset = jax.jit(lambda p, L, k: env.reset_batch(p, L, k, 256))
+
+    def offsets(p, seed):
+        s = reset(p, dlib, jax.random.PRNGKey(seed))
+        seg = np.asarray(s.segment)
+        return np.asarray(s.frame) - lib.seg_start[seg], seg
+
+    off, seg = offsets(params, 0)
+    room = np.maximum(lib.seg_length - cfg.start_min_remaining, 1)[seg]
+    assert (off >= 0).all() and (off < room).all()
+    assert len(np.unique(off // 50)) >= 5 and len(np.unique(seg)) == lib.num_segments
+    only_bin_2 = np.full(params.start_log_weights.shape, -np.inf, np.float32)
+    only_bin_2[:, 2] = 0.0
+    off, seg = offsets(params.replace(start_log_weights=jnp.asarray(only_bin_2)), 1)
+    assert ((off // 50) == 2).all() and len(np.unique(off)) > 10
+
+
 # ------------------------------------------------------------------ rollouts
 
 def test_pushes_come_at_the_sampled_intervals(env, lib, jitted):

@@ -153,6 +153,13 @@ def test_a_few_updates_raise_episode_length_and_tracking_reward(setup, compiled,
           f"tracking reward {before[1]:.3f} -> {after[1]:.3f}")
     assert after[0] > before[0]
     assert after[1] > before[1]
+    # the start bins' hazards: failures per step, in bins that hold frames of their segment
+    hazard, cur = np.asarray(ts.curriculum.bin_hazard), jax.device_get(ts.curriculum)
+    assert ((hazard >= 0) & (hazard <= 1)).all()
+    assert hazard.any() == (cur.failures.sum() > 0)
+    bins = np.arange(hazard.shape[1])[None, :] * env.frames_per_bin(lib)
+    assert not hazard[bins >= lib.seg_length[:, None]].any()
+    assert not hazard[cur.failures == 0].any()
 
 
 def test_net_precision_reaches_the_update_s_network_dots_but_not_the_physics(monkeypatch):
@@ -230,6 +237,25 @@ def test_portable_checkpoint_of_the_paper_sized_expert_fits_its_limits(tmp_path)
         a.actor = Actor(hidden=hidden)
         p = a.init(jax.random.PRNGKey(0), obs)
         return ts.replace(params=p, opt_state=opt.init(p))
+
+    # a checkpoint written before the start bins existed continues with fresh ones; one
+    # missing any other field is refused
+    import json
+
+    manifest = json.loads((tmp_path / "p" / "manifest.json").read_text())
+    for name, optional in (("['curriculum'].bin_hazard", True), ("['curriculum'].failures", False)):
+        kept = [e for e in manifest["leaves"] if e["name"] != name]
+        assert len(kept) == len(manifest["leaves"]) - 1
+        (tmp_path / "p" / "manifest.json").write_text(json.dumps({**manifest, "leaves": kept}))
+        if optional:
+            other = ts.replace(curriculum=ts.curriculum.replace(bin_hazard=ts.curriculum.bin_hazard + 0.5))
+            restored, _ = checkpoint.load_portable(tmp_path / "p", other)
+            np.testing.assert_array_equal(restored.curriculum.bin_hazard, other.curriculum.bin_hazard)
+            np.testing.assert_array_equal(restored.curriculum.failure_rate, ts.curriculum.failure_rate)
+        else:
+            with pytest.raises(checkpoint.PortableCheckpointError, match=r"missing \["):
+                checkpoint.load_portable(tmp_path / "p", ts)
+    (tmp_path / "p" / "manifest.json").write_text(json.dumps(manifest))
 
     error = checkpoint.PortableCheckpointError
     with pytest.raises(error, match=r"manifest.json: does not fit this config"):

@@ -42,7 +42,7 @@ from telegate_jax.envs.rewards import RewardScales, RewardWeights
 from telegate_jax.motion.library import MotionLibrary, future_indices, history_indices
 
 PROFILES = {"default": (0.002, 10), "fast": (0.005, 4)}  # (physics dt, substeps) per 0.02 s
-START_FRAMES = ("first", "uniform")
+START_FRAMES = ("first", "uniform", "adaptive")
 CONTACTS = ("whole", "lower_legs")  # the env's contact sets (robot.CONTACT_SETS)
 CONTROL_DT = robot.CONTROL_DT
 CRITIC_DIM = (observations.PROPRIO_DIM + observations.REF_DIM
@@ -79,10 +79,14 @@ def default_config() -> ml_collections.ConfigDict:
     # where a training episode starts in its curriculum-sampled segment: "first" its first
     # frame (the paper), "uniform" a uniformly drawn frame leaving at least
     # `start_min_remaining` frames (reference state initialisation: every phase of a
-    # segment is practised from the first update, not only its opening seconds).
+    # segment is practised from the first update, not only its opening seconds);
+    # "adaptive" a frame of a start bin drawn by its failure hazard (envs.curriculum).
     # Evaluation always starts at the first frame.
     c.start_frame = "first"
     c.start_min_remaining = 50
+    c.start_bin_seconds = 1.0    # "adaptive": the start bins' length
+    c.start_uniform_share = 0.1  # "adaptive": the share of starts drawn uniformly
+    c.start_bin_ema = 0.1        # "adaptive": the bins' hazard EMA per update
     c.reward_weights = ml_collections.ConfigDict(
         {k: getattr(RewardWeights(), k) for k in RewardWeights.__dataclass_fields__})
     c.reward_scales = ml_collections.ConfigDict(
@@ -93,6 +97,7 @@ def default_config() -> ml_collections.ConfigDict:
 @struct.dataclass
 class EnvParams:
     segment_log_weights: jax.Array   # (S,) curriculum sampling, log w_i
+    start_log_weights: jax.Array     # (S, B) start bins within a segment ("adaptive")
     reward_weights: RewardWeights
     reward_scales: RewardScales
     noise: NoiseScales
@@ -200,16 +205,32 @@ class TrackingEnv:
         c = self.config
         w = RewardWeights(**{k: float(v) for k, v in c.reward_weights.items()})
         scales = RewardScales(**{k: float(v) for k, v in c.get("reward_scales", {}).items()})
-        cur = curriculum.init(library.num_segments)
+        cur = self.init_curriculum(library)
         log_w = curriculum.log_weights(cur, jnp.asarray(library.seg_seconds, jnp.float32),
                                        c.curriculum_gamma, c.curriculum_beta)
         f = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-        return EnvParams(segment_log_weights=log_w, reward_weights=w, reward_scales=scales,
+        return EnvParams(segment_log_weights=log_w, start_log_weights=self.start_log_weights(cur, library),
+                         reward_weights=w, reward_scales=scales,
                          noise=NoiseScales(),
                          ranges=RandomizationRanges(), noise_scale=f(c.noise_scale),
                          randomize_scale=f(c.randomize_scale), push_scale=f(float(c.pushes)),
                          alpha=f(c.alpha), body_threshold=f(c.body_threshold),
                          shoulder_threshold=f(c.shoulder_threshold))
+
+    def frames_per_bin(self, library: MotionLibrary) -> int:
+        return curriculum.bin_frames(library.fps, float(self.config.get("start_bin_seconds", 1.0)))
+
+    def init_curriculum(self, library: MotionLibrary) -> curriculum.CurriculumState:
+        """A fresh curriculum: per segment, and per start bin of each segment."""
+        bins = curriculum.num_bins(library.seg_length, library.fps,
+                                   float(self.config.get("start_bin_seconds", 1.0)))
+        return curriculum.init(library.num_segments, bins)
+
+    def start_log_weights(self, cur: curriculum.CurriculumState, library: MotionLibrary):
+        """The start bins' log-weights `_initial` draws from (used by "adaptive" only)."""
+        return curriculum.start_bin_log_weights(
+            cur, library.seg_length, self.frames_per_bin(library),
+            int(self.config.start_min_remaining), float(self.config.get("start_uniform_share", 0.1)))
 
     # ------------------------------------------------------------ kinematics helpers
 
@@ -244,9 +265,15 @@ class TrackingEnv:
                else jnp.asarray(segment, jnp.int32))
         seg_end = library.seg_start[seg] + library.seg_length[seg] - 1
         frame = library.seg_start[seg]
-        if segment is None and self.config.get("start_frame", "first") == "uniform":
+        start = self.config.get("start_frame", "first")
+        if segment is None and start != "first":
             room = jnp.maximum(library.seg_length[seg] - int(self.config.start_min_remaining), 1)
-            frame = frame + jax.random.randint(jax.random.fold_in(key, 1), (), 0, room)
+            k_start = jax.random.fold_in(key, 1)
+            if start == "uniform":
+                frame = frame + jax.random.randint(k_start, (), 0, room)
+            else:  # adaptive
+                frame = frame + curriculum.sample_start(k_start, params.start_log_weights[seg], room,
+                                                        self.frames_per_bin(library))
         domain = randomization.sample(k_dom, params.ranges, params.randomize_scale)
         q_ref = library.joint_pos[frame]
         q = q_ref + randomization.initial_joint_offset(k_q, params.ranges, params.randomize_scale)

@@ -183,6 +183,9 @@ PORTABLE_FIELDS = ("params", "opt_state", "normalizer", "curriculum", "key", "up
 PORTABLE_SHARD_BYTES = 15 * 2**20
 _SHARD_ARRAY_BYTES = PORTABLE_SHARD_BYTES - 2**18   # room for the npz's own headers
 PORTABLE_MANIFEST = "manifest.json"
+# leaves added after version 1 was first written: a checkpoint without them continues with
+# their fresh value (the start bins' hazards start again from zero)
+PORTABLE_OPTIONAL = frozenset({"['curriculum'].bin_hazard"})
 
 
 class PortableCheckpointError(ValueError):
@@ -257,8 +260,8 @@ def load_portable(directory, ts_like: TrainState) -> tuple[TrainState, dict]:
     manifest = read_portable_manifest(directory)
     names, leaves, treedef = _portable_leaves(ts_like)
     entries = {e["name"]: e for e in manifest["leaves"]}
-    if set(entries) != set(names):
-        missing, extra = sorted(set(names) - set(entries)), sorted(set(entries) - set(names))
+    missing, extra = sorted(set(names) - set(entries)), sorted(set(entries) - set(names))
+    if extra or set(missing) - PORTABLE_OPTIONAL:
         raise PortableCheckpointError(
             f"{directory / PORTABLE_MANIFEST}: does not fit this config (missing {missing[:3]}, "
             f"unexpected {extra[:3]})")
@@ -266,6 +269,9 @@ def load_portable(directory, ts_like: TrainState) -> tuple[TrainState, dict]:
     out = []
     try:
         for name, like in zip(names, leaves, strict=True):
+            if name not in entries:   # an optional leaf the checkpoint predates
+                out.append(like)
+                continue
             e = entries[name]
             f = directory / e["file"]
             if e["file"] not in opened:

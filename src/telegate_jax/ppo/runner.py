@@ -21,7 +21,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from telegate_jax.envs import curriculum
 from telegate_jax.ppo import checkpoint as ckpt
 from telegate_jax.ppo import train
 
@@ -65,7 +64,7 @@ def init_state(env, agent, cfg, env_params, library, mesh, compiled=None) -> tra
     normalizer = update_normalizer(agent.init_normalizer(obs0), env_state.obs)
     ts = train.TrainState(
         params=params, opt_state=jax.jit(optimizer.init)(train.trainable(agent, params)),
-        normalizer=normalizer, curriculum=curriculum.init(library.num_segments), env_state=env_state,
+        normalizer=normalizer, curriculum=env.init_curriculum(library), env_state=env_state,
         policy_keys=jax.random.split(k_pol, n), key=k_train, update=jnp.zeros((), jnp.int32))
     return train.shard_state(ts, mesh)
 

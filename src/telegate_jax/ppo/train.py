@@ -69,6 +69,7 @@ class Transition:
     value: jax.Array
     bootstrap: jax.Array
     segment: jax.Array
+    local_frame: jax.Array   # the step's frame counted from its segment's first (start bins)
     metrics: Any
 
 
@@ -133,6 +134,7 @@ def rollout(env, agent, params, norm, env_params, library, env_state, policy_key
         tr = Transition(obs=state.obs, extras=extras, action=action, logp=logp,
                         reward=nxt.reward, terminated=nxt.terminated, truncated=nxt.truncated,
                         value=value, bootstrap=bootstrap, segment=state.segment,
+                        local_frame=state.frame + 1 - library.seg_start[state.segment],
                         metrics=nxt.metrics)
         return (nxt, keys), tr
 
@@ -191,7 +193,8 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
     def update(ts: TrainState, env_params, library):
         env_params = env_params.replace(segment_log_weights=curriculum.log_weights(
             ts.curriculum, jnp.asarray(library.seg_length, jnp.float32) / library.fps,
-            cfg.env.curriculum_gamma, cfg.env.curriculum_beta))
+            cfg.env.curriculum_gamma, cfg.env.curriculum_beta),
+            start_log_weights=env.start_log_weights(ts.curriculum, library))
         # named scopes label the phases in profiles (bench/profile_update.py); no runtime cost
         with jax.named_scope("rollout"):
             env_state, policy_keys, traj = rollout(env, agent, ts.params, ts.normalizer, env_params,
@@ -221,6 +224,9 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
         ended = traj.terminated | traj.truncated
         cur = curriculum.update(ts.curriculum, traj.segment, ended, traj.terminated,
                                 cfg.env.curriculum_ema, axis_name)
+        cur = curriculum.update_bins(cur, traj.segment, traj.local_frame, traj.terminated,
+                                     env.frames_per_bin(library), cfg.env.get("start_bin_ema", 0.1),
+                                     axis_name)
         metrics = {k: v.mean() for k, v in sgd_metrics.items()}
         metrics.update(_rollout_metrics(traj, cur, axis_name))
         metrics.update(agent.rollout_metrics(traj, axis_name, env.dt))  # e.g. the gate's choices
@@ -246,7 +252,8 @@ def _rollout_metrics(traj: Transition, cur, axis_name=AXIS):
                n_ended > 0, total(traj.metrics["episode/failed"]) / safe, jnp.nan),
            "rollout/episodes_ended": n_ended,
            "curriculum/mean_failure_pct": cur.failure_rate.mean(),
-           "curriculum/max_failure_pct": cur.failure_rate.max()}
+           "curriculum/max_failure_pct": cur.failure_rate.max(),
+           "curriculum/max_bin_hazard": cur.bin_hazard.max()}
     for k, v in traj.metrics.items():
         if k.startswith(("reward/", "error/", "term/")):
             out[k] = v.mean()
