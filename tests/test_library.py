@@ -121,3 +121,32 @@ def test_g1_moves_folder_loads_with_categories(g1_moves):
     lib = library.load_motions(files, fps=60)
     assert lib.num_clips == 2 and lib.fps == 50.0
     assert set(lib.clip_category.tolist()) == {robot.category_index("martial_arts")}
+
+
+
+def test_synthetic_library_asked_for_at_once_is_generated_once(tmp_path):
+    """Two processes asking for the same uncached synthetic library at once (two runs
+    started side by side on a fresh machine): one generates it, the other waits and
+    reads the same library."""
+    import os
+    import subprocess
+    import sys
+
+    script = (
+        "import hashlib, numpy as np\n"
+        "from telegate_jax.motion.library import default_library\n"
+        "if __name__ == '__main__':\n"
+        "    made = []\n"
+        "    lib = default_library(minutes=0.3, seed=5, progress=lambda *a: made.append(a))\n"
+        "    digest = hashlib.sha256(np.asarray(lib.joint_pos).tobytes()).hexdigest()\n"
+        "    print('generated' if made else 'read', digest)\n")
+    env = {**os.environ, "TELEGATE_DATA": str(tmp_path), "JAX_PLATFORMS": "cpu"}
+    procs = [subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, env=env) for _ in range(2)]
+    results = []
+    for proc in procs:
+        out, err = proc.communicate(timeout=600)
+        assert proc.returncode == 0, err[-2000:]
+        results.append(out.split()[-2:])
+    assert sorted(how for how, _ in results) == ["generated", "read"], results
+    assert results[0][1] == results[1][1]

@@ -25,6 +25,7 @@ matches none is an error naming the file: categories are never guessed.
 from __future__ import annotations
 
 import dataclasses
+import fcntl
 import json
 import os
 import re
@@ -328,15 +329,22 @@ def synthetic_cache_dir(minutes: float, seed: int) -> Path:
 
 def default_library(*, minutes: float = 6.0, seed: int = 0, groups=None,
                     progress=None) -> MotionLibrary:
-    """The synthetic library, generated on first use and cached (clips + library.npz)."""
+    """The synthetic library, generated on first use and cached (clips + library.npz).
+    Processes that ask for it at once (runs started side by side on a fresh machine)
+    generate it once: the first holds a lock on the cache folder while the others wait
+    for it, then read its result."""
     folder = synthetic_cache_dir(minutes, seed)
     lib_path = folder / "library.npz"
     if not lib_path.is_file():
-        from telegate_jax.motion import synth  # lazy: only needed on first use
+        folder.mkdir(parents=True, exist_ok=True)
+        with open(folder / ".lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)   # released when the file closes
+            if not lib_path.is_file():         # not written while this process waited
+                from telegate_jax.motion import synth  # lazy: only needed on first use
 
-        synth.generate_library(folder / "clips", minutes=minutes, seed=seed, overwrite=True,
-                               progress=progress)
-        save(load_motions(folder / "clips"), lib_path, overwrite=True)
+                synth.generate_library(folder / "clips", minutes=minutes, seed=seed, overwrite=True,
+                                       progress=progress)
+                save(load_motions(folder / "clips"), lib_path, overwrite=True)
     lib = load(lib_path)
     return lib.select_groups(groups) if groups else lib
 
