@@ -28,6 +28,17 @@
 #                             half speed, so this compares learning per update, not speed),
 #                             until DEADLINE_S; resumed on a warm machine like track; returns
 #                             both logs and metrics and one learning-curve PNG of the two
+#   bench/gpu.sh multitrack   one training per GPU of the machine, side by side, so a multi-
+#                             GPU kind answers several questions for the device time of one:
+#                             JOBS is a ';'-separated list of "NAME CONFIG [train flags]"
+#                             (e.g. "dance_fight experiments/dance_fight.py --motions
+#                             .gpu_data/dance_fight; paper experiments/walk_run.py
+#                             --config.recipe=paper"); job i trains, or resumes on a warm
+#                             machine, runs/NAME on GPU i mod the GPU count until DEADLINE_S
+#                             (jobs sharing a GPU share its memory: MEM_FRACTION); returns
+#                             multitrack.tgz (each job's log, metrics.csv, summary, config and
+#                             learning curve, refreshed as they run) and one learning-curve
+#                             PNG of all jobs
 #   bench/gpu.sh finish       evaluate runs/$RUN_NAME (SEEDS, default 2, the issue protocol)
 #                             and export it: report.tgz (metrics.json, table.md, plots) and
 #                             policy.tgz (policy.npz + policy.json) in $OUT
@@ -140,6 +151,44 @@ case "${1:-}" in
     kill "$copier" 2>/dev/null
     for v in a b; do cp runs/ab_$v/metrics.csv "$OUT/metrics_$v.csv" 2>/dev/null; tail -2 "$OUT/train_$v.log"; done
     python -m telegate_jax.plots learning-curve runs/ab_a runs/ab_b --out "$OUT/ab_learning_curve.png"
+    exit $rc
+    ;;
+  multitrack)
+    IFS=';' read -ra jobs <<< "${JOBS:-}"
+    [ "${#jobs[@]}" -gt 0 ] || { echo "multitrack: set JOBS (\"NAME CONFIG [flags]; ...\")"; exit 2; }
+    ngpu=$(nvidia-smi -L | grep -c '^GPU')
+    [ "$ngpu" -gt 0 ] || { echo "multitrack: no GPU"; exit 2; }
+    per_gpu=$(( (${#jobs[@]} + ngpu - 1) / ngpu ))
+    export XLA_PYTHON_CLIENT_MEM_FRACTION=${MEM_FRACTION:-$(python3 -c "print(round(0.9 / $per_gpu, 2))")}
+    names=(); pids=()
+    for i in "${!jobs[@]}"; do
+      read -r name config args <<< "${jobs[$i]}"
+      [ -n "$config" ] || { echo "multitrack: job '${jobs[$i]}' names no config"; exit 2; }
+      run=$PWD/runs/$name
+      resume=; ls "$run"/checkpoints/* >/dev/null 2>&1 && resume=--resume
+      mkdir -p "$run"
+      stamp "$name on GPU $((i % ngpu)): $config ${args:-} $resume" | tee -a "$run/gpu_train.log"
+      # word splitting of $args is wanted: they are separate flags
+      (CUDA_VISIBLE_DEVICES=$((i % ngpu)) timeout -s INT "${DEADLINE_S:-500}" python -m telegate_jax.train \
+          --config "$config" --run_dir "$run" --config.name="$name" --config.checkpoint_every=100 \
+          $resume ${args:-} 2>&1 | tr '\r' '\n' | grep -v Warning >> "$run/gpu_train.log") &
+      names+=("$name"); pids+=($!)
+    done
+    pack() {
+      (cd runs && find "${names[@]}" -maxdepth 1 -type f \( -name gpu_train.log -o -name metrics.csv \
+          -o -name summary.json -o -name config.json -o -name learning_curve.png \) -print0 \
+          | tar --null -T - -czf "$OUT/.multitrack.tgz") && mv "$OUT/.multitrack.tgz" "$OUT/multitrack.tgz"
+    }
+    (while sleep 30; do pack; done) &
+    packer=$!
+    rc=0; for pid in "${pids[@]}"; do wait "$pid" || rc=$?; done
+    kill "$packer" 2>/dev/null
+    for name in "${names[@]}"; do
+      python -m telegate_jax.plots learning-curve "runs/$name" --out "runs/$name/learning_curve.png" >/dev/null
+      echo "== $name"; grep -v '^\[' "runs/$name/gpu_train.log" | tail -2
+    done
+    pack
+    python -m telegate_jax.plots learning-curve "${names[@]/#/runs/}" --out "$OUT/multitrack_curves.png"
     exit $rc
     ;;
   finish)
