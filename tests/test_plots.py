@@ -63,6 +63,25 @@ def test_success_rate_panels_plot_the_evaluated_updates_against_steps_and_minute
     assert not any(math.isnan(y) for y in by_minutes.get_ydata())
 
 
+def test_a_single_run_s_categories_get_their_own_success_rate_lines(tmp_path):
+    rows = _rows([0.9] * 4, sr_every=2)
+    for r in rows:
+        r["eval/sr/walk"] = 1.0 if math.isfinite(r["eval/sr"]) else float("nan")
+        r["eval/sr/run"] = 0.5 * r["eval/sr"]
+    _write_run(tmp_path / "a", rows)
+    fig = plots.learning_curve_figure([tmp_path / "a"])
+    lines = {ln.get_label(): ln for ln in _axis(fig, "success rate (%) against wall-clock").lines}
+    assert set(lines) == {"a", "walk", "run"}
+    assert list(lines["walk"].get_ydata()) == pytest.approx([100.0, 100.0])
+    assert list(lines["run"].get_ydata()) == pytest.approx([25.0, 50.0])
+    assert list(lines["run"].get_xdata()) == pytest.approx([2.5, 3.5])
+    # two runs side by side: only their overall lines
+    _write_run(tmp_path / "b", rows)
+    fig = plots.learning_curve_figure([tmp_path / "a", tmp_path / "b"])
+    minutes = _axis(fig, "success rate (%) against wall-clock")
+    assert [ln.get_label() for ln in minutes.lines] == ["a", "b"]
+
+
 def test_learning_curve_writes_png_and_names_a_missing_metrics_file(tmp_path):
     _write_run(tmp_path / "run", _rows([0.9, 0.8]))
     out = plots.learning_curve([tmp_path / "run"], tmp_path / "figs" / "curve.png")

@@ -304,6 +304,12 @@ def test_in_training_evaluation_logs_the_evaluate_protocol(setup, compiled, tmp_
     overall = ref["summary"]["overall"]
     assert float(last["eval/sr"]) == pytest.approx(overall["sr"]["mean"])
     assert float(last["eval/mpjpe_all_mm"]) == pytest.approx(overall["all"]["mpjpe"]["mean"], rel=1e-5)
+    # per category: every row has the columns, the last equals evaluate's category table
+    cats = ref["summary"]["categories"]
+    assert cats and set(evaluator.categories) == set(cats)
+    for cat, m in cats.items():
+        assert all(f"eval/sr/{cat}" in r for r in rows) and rows[0][f"eval/sr/{cat}"] == "nan"
+        assert float(last[f"eval/sr/{cat}"]) == pytest.approx(m["sr"]["mean"])
 
 
 def test_recipe_switch_moves_only_the_fields_left_at_the_recipe(monkeypatch):

@@ -5,7 +5,8 @@ the per-step tracking reward, the mean tracked-body error (cm) and the failure s
 the training rollouts; and the success rate of the in-training evaluation
 (`eval/sr`, the `telegate_jax.evaluate` protocol) twice: against env steps, with the
 first run's wall-clock minutes since its process started (compile included) on the top
-axis, and against those minutes directly, which compares runs of different speeds.
+axis, and against those minutes directly, which compares runs of different speeds (for a
+single run, with each motion category's SR dashed beside it).
 """
 
 from __future__ import annotations
@@ -40,9 +41,9 @@ def read_metrics(run_dir) -> dict:
 SHARE_PANELS = {"rollout/failure_rate"}
 
 
-def _evaluated(m, x_key):
+def _evaluated(m, x_key, sr_key=SR_KEY):
     """(x, SR %) at the updates that ran the in-training evaluation."""
-    pts = [(x, 100.0 * y) for x, y in zip(m.get(x_key, []), m.get(SR_KEY, [])) if math.isfinite(y)]
+    pts = [(x, 100.0 * y) for x, y in zip(m.get(x_key, []), m.get(sr_key, [])) if math.isfinite(y)]
     return [p[0] for p in pts], [p[1] for p in pts]
 
 
@@ -79,6 +80,11 @@ def learning_curve_figure(run_dirs):
         x, sr = _evaluated(m, MINUTES_KEY)
         if x:
             sr_minutes.plot(x, sr, marker="o", ms=3, label=name)
+        if len(run_dirs) == 1:   # one run: its categories' SR beside the overall one
+            for key in (k for k in m if k.startswith(SR_KEY + "/")):
+                x, sr = _evaluated(m, MINUTES_KEY, key)
+                if x:
+                    sr_minutes.plot(x, sr, ls="--", lw=1, label=key[len(SR_KEY) + 1:])
         if first is None and MINUTES_KEY in m:
             first = (steps, m[MINUTES_KEY])
     for ax, (key, label, _) in zip(panels, PANELS, strict=True):

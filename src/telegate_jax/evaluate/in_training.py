@@ -16,6 +16,7 @@ evenly spaced, as the CLI's `--limit`). Metrics, one value per evaluation:
 | eval/mpjpe_all_mm | E_mpjpe on every frame before a failure |
 | eval/mpjae | E_mpjae (rad), successful segments |
 | eval/survived_s | mean seconds an episode ran before it ended |
+| eval/sr/CAT, eval/mpjpe_mm/CAT | the same for each motion category CAT the segments hold (e.g. walk, run) |
 
 The first call's compile would stall training: `start` compiles the rollout ahead of
 time in a background thread while the training update compiles (compile only: running a
@@ -29,6 +30,7 @@ import threading
 
 import numpy as np
 
+from telegate_jax import robot
 from telegate_jax.evaluate.rollout import (
     Settings,
     batch_size,
@@ -62,9 +64,16 @@ class TrainingEvaluator:
         self.num_steps = num_steps_for(library, self.env.max_episode_steps)
         self.fn = compile_rollout(self.env, agent, self.num_steps, compiled)
         self.batch = batch_size(self.settings, len(self.seg_ids))
+        present = {int(library.seg_category[i]) for i in self.segments}
+        self.categories = tuple(c for i, c in enumerate(robot.CATEGORIES) if i in present)
         self._thread = None
         self._compiled = None   # the ahead-of-time executable, once `start` has built it
         self._error = None
+
+    @property
+    def keys(self) -> tuple:
+        """Every metric an evaluation returns, in a fixed order (the CSV's columns)."""
+        return METRICS + tuple(f"{k}/{c}" for c in self.categories for k in ("eval/sr", "eval/mpjpe_mm"))
 
     @property
     def num_envs(self) -> int:
@@ -101,10 +110,14 @@ class TrainingEvaluator:
             if self._error is not None:
                 raise self._error
         stats = self._stats(self._compiled or self.fn, params, normalizer)
-        overall = summarize_envs(stats, self.seg_ids, self.seeds, self.library,
-                                 is_gated(self.agent))["overall"]
-        return {"eval/sr": overall["sr"]["mean"],
-                "eval/mpjpe_mm": overall["success"]["mpjpe"]["mean"],
-                "eval/mpjpe_all_mm": overall["all"]["mpjpe"]["mean"],
-                "eval/mpjae": overall["success"]["mpjae"]["mean"],
-                "eval/survived_s": float(np.mean(stats["steps"]) / self.library.fps)}
+        summary = summarize_envs(stats, self.seg_ids, self.seeds, self.library, is_gated(self.agent))
+        overall = summary["overall"]
+        out = {"eval/sr": overall["sr"]["mean"],
+               "eval/mpjpe_mm": overall["success"]["mpjpe"]["mean"],
+               "eval/mpjpe_all_mm": overall["all"]["mpjpe"]["mean"],
+               "eval/mpjae": overall["success"]["mpjae"]["mean"],
+               "eval/survived_s": float(np.mean(stats["steps"]) / self.library.fps)}
+        for cat, m in summary["categories"].items():
+            out[f"eval/sr/{cat}"] = m["sr"]["mean"]
+            out[f"eval/mpjpe_mm/{cat}"] = m["success"]["mpjpe"]["mean"]
+        return out

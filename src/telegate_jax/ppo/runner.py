@@ -270,7 +270,7 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
             if eval_every:
                 last = (u >= cfg.num_updates or stop["flag"]
                         or (wall_limit and time.monotonic() - t_start > wall_limit))
-                row_eval = {k: float("nan") for k in EVAL_KEYS}
+                row_eval = {k: float("nan") for k in EVAL_KEYS + tuple(getattr(evaluator, "keys", ()))}
                 if u % eval_every == 0 or last:
                     t_eval = time.monotonic()
                     last_eval = evaluator(ts.params, ts.normalizer)
