@@ -270,27 +270,32 @@ def test_start_bins_follow_the_failure_hazard_not_the_visit_count():
 
 
 
-def test_adaptive_start_frames_come_from_the_weighted_bins(lib):
-    """env.start_frame = "adaptive": fresh, episodes start all over their segments' startable
-    frames; with every segment's weight on bin 2 (frames 100-149), only there."""
-    cfg = default_config()
-    cfg.start_frame = "adaptive"
-    env = TrackingEnv(cfg)
-    params, dlib = env.default_params(lib), lib.to_device()
-    reset = jax.jit(lambda p, L, k: env.reset_batch(p, L, k, 256))
+def test_start_frames_first_uniform_and_adaptive(lib):
+    """Where training episodes start in their segment: "first" at frame 0; "uniform" all
+    over the startable frames (all but the last `start_min_remaining`); "adaptive" fresh
+    likewise, and with every segment's weight on bin 2 (frames 100-149) only there."""
+    segs = jnp.arange(512) % lib.num_segments
+    keys = jax.random.split(jax.random.PRNGKey(0), 512)
+    dlib = lib.to_device()
 
-    def offsets(p, seed):
-        s = reset(p, dlib, jax.random.PRNGKey(seed))
-        seg = np.asarray(s.segment)
-        return np.asarray(s.frame) - lib.seg_start[seg], seg
+    def offsets(mode, **replace):
+        cfg = default_config()
+        cfg.start_frame = mode
+        env = TrackingEnv(cfg)
+        params = env.default_params(lib).replace(**replace)
+        fn = jax.jit(jax.vmap(env.start_offset, in_axes=(None, None, 0, 0)))
+        return np.asarray(fn(params, dlib, segs, keys)), env, params
 
-    off, seg = offsets(params, 0)
-    room = np.maximum(lib.seg_length - cfg.start_min_remaining, 1)[seg]
-    assert (off >= 0).all() and (off < room).all()
-    assert len(np.unique(off // 50)) >= 5 and len(np.unique(seg)) == lib.num_segments
+    room = np.maximum(lib.seg_length - default_config().start_min_remaining, 1)[np.asarray(segs)]
+    assert not offsets("first")[0].any()
+    for mode in ("uniform", "adaptive"):
+        off = offsets(mode)[0]
+        assert (off >= 0).all() and (off < room).all() and len(np.unique(off // 50)) >= 5, mode
+        assert np.mean(off >= room // 2) == pytest.approx(0.5, abs=0.08), mode
+    _, _, params = offsets("adaptive")
     only_bin_2 = np.full(params.start_log_weights.shape, -np.inf, np.float32)
     only_bin_2[:, 2] = 0.0
-    off, seg = offsets(params.replace(start_log_weights=jnp.asarray(only_bin_2)), 1)
+    off = offsets("adaptive", start_log_weights=jnp.asarray(only_bin_2))[0]
     assert ((off // 50) == 2).all() and len(np.unique(off)) > 10
 
 

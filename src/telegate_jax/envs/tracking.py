@@ -265,15 +265,8 @@ class TrackingEnv:
                else jnp.asarray(segment, jnp.int32))
         seg_end = library.seg_start[seg] + library.seg_length[seg] - 1
         frame = library.seg_start[seg]
-        start = self.config.get("start_frame", "first")
-        if segment is None and start != "first":
-            room = jnp.maximum(library.seg_length[seg] - int(self.config.start_min_remaining), 1)
-            k_start = jax.random.fold_in(key, 1)
-            if start == "uniform":
-                frame = frame + jax.random.randint(k_start, (), 0, room)
-            else:  # adaptive
-                frame = frame + curriculum.sample_start(k_start, params.start_log_weights[seg], room,
-                                                        self.frames_per_bin(library))
+        if segment is None:
+            frame = frame + self.start_offset(params, library, seg, jax.random.fold_in(key, 1))
         domain = randomization.sample(k_dom, params.ranges, params.randomize_scale)
         q_ref = library.joint_pos[frame]
         q = q_ref + randomization.initial_joint_offset(k_q, params.ranges, params.randomize_scale)
@@ -291,6 +284,18 @@ class TrackingEnv:
         obs = self._observe(params, library, frame, data, q_ref, foot_contact, domain, k_obs)
         push_timer = randomization.push_interval(k_push, params.ranges)
         return data, obs, seg, frame, seg_end, domain, push_timer
+
+    def start_offset(self, params: EnvParams, library: MotionLibrary, seg, key):
+        """Where a training episode starts in segment `seg`, in frames from its first
+        (`start_frame`: 0, uniform, or by the start bins' weights), leaving at least
+        `start_min_remaining` frames where the segment has them."""
+        start = self.config.get("start_frame", "first")
+        if start == "first":
+            return jnp.zeros((), jnp.int32)
+        room = jnp.maximum(library.seg_length[seg] - int(self.config.start_min_remaining), 1)
+        if start == "uniform":
+            return jax.random.randint(key, (), 0, room)
+        return curriculum.sample_start(key, params.start_log_weights[seg], room, self.frames_per_bin(library))
 
     def reset(self, params: EnvParams, library: MotionLibrary, key, segment=None) -> State:
         """A fresh episode; at `segment`'s first frame if given (evaluation), else at a
