@@ -22,7 +22,9 @@
 #                             panel. CONFIG (default experiments/walk_run.py), MOTIONS (default:
 #                             the synthetic library), TRAIN_ARGS (more --config.X=Y flags),
 #                             PORTABLE=1 (return RUN/portable, to continue elsewhere with
-#                             train --init_from, in place of summary.json and config.json).
+#                             train --init_from, in place of summary.json and config.json),
+#                             INIT_FROM=DIR (a fresh machine: continue that portable
+#                             checkpoint, carried there, and its metrics.csv).
 #   bench/gpu.sh abtrack      two runs of CONFIG side by side on the one GPU, runs/ab_a with
 #                             TRAIN_ARGS_A and runs/ab_b with TRAIN_ARGS_B (each at about
 #                             half speed, so this compares learning per update, not speed),
@@ -107,6 +109,9 @@ case "${1:-}" in
     if ls "$RUN"/checkpoints/* >/dev/null 2>&1; then
       resume=--resume
       stamp "resuming $RUN from update $(ls "$RUN"/checkpoints | sort -n | tail -1)"
+    elif [ -n "${INIT_FROM:-}" ]; then
+      resume="--init_from $INIT_FROM"
+      stamp "continuing $INIT_FROM (a portable checkpoint) in $RUN"
     fi
     mkdir -p "$RUN"
     (while sleep 20; do cp "$RUN/metrics.csv" "$OUT/" 2>/dev/null; done) &
@@ -122,8 +127,9 @@ case "${1:-}" in
     tail -3 "$OUT/train.log"
     python -m telegate_jax.plots learning-curve "$RUN" --out "$OUT/learning_curve.png"
     if [ -n "${PORTABLE:-}" ]; then
-      # the slim continuation checkpoint instead of summary/config: 8 files in all come back
-      cp "$RUN/metrics.csv" "$OUT/"; mkdir -p "$OUT/portable"; cp "$RUN"/portable/* "$OUT/portable/"
+      # the slim continuation checkpoint (its metrics.csv included) instead of summary and
+      # config: 8 files in all come back
+      mkdir -p "$OUT/portable"; cp "$RUN"/portable/* "$OUT/portable/" && rm -f "$OUT/metrics.csv"
     else
       cp "$RUN/metrics.csv" "$RUN/summary.json" "$RUN/config.json" "$OUT/" 2>/dev/null
     fi

@@ -203,6 +203,24 @@ def test_logger_keeps_nan_in_the_csv_and_leaves_it_out_of_tensorboard(tmp_path):
                                ("loss/total", 1.5, 320)]
 
 
+def test_logger_continuing_a_csv_keeps_its_rows_and_widens_its_header_for_new_columns(tmp_path):
+    """A resumed or continued run appends to the metrics.csv that is there; a column the
+    earlier rows lack (a config that logs more) is added, not silently dropped."""
+    import csv
+
+    from telegate_jax.ppo.runner import Logger
+
+    first = Logger(tmp_path, use_tensorboard=False)
+    first.write({"update": 1, "env_steps": 10, "loss/total": 2.5})
+    later = Logger(tmp_path, use_tensorboard=False)
+    later.write({"update": 2, "env_steps": 20, "loss/total": 1.5, "eval/sr": 0.25})
+    later.write({"update": 3, "env_steps": 30, "loss/total": 1.0, "eval/sr": 0.5})
+    rows = list(csv.DictReader(open(tmp_path / "metrics.csv")))
+    assert [r["update"] for r in rows] == ["1", "2", "3"]
+    assert [r["eval/sr"] for r in rows] == ["", "0.25", "0.5"]
+    assert [r["loss/total"] for r in rows] == ["2.5", "1.5", "1.0"]
+
+
 def test_train_rate_benchmark_reports_physics_env_and_training_from_one_process(tmp_path):
     """bench/train_rate.py on a CPU-sized config: three positive rates, their ratios and
     the update's split, all from measured times (nothing asserted about speed)."""

@@ -187,8 +187,8 @@ def test_net_precision_reaches_the_update_s_network_dots_but_not_the_physics(mon
 
 def test_portable_checkpoint_restores_every_field_bitwise_and_continues(setup, compiled, tmp_path):
     """RUN/portable holds everything but the envs; --init_from continues from it with fresh
-    envs: every restored field equals the saved one bit for bit, and training goes on from
-    the saved update."""
+    envs: every restored field equals the saved one bit for bit, training goes on from
+    the saved update, and the new run's metrics.csv continues the first one's."""
     from telegate_jax.ppo import checkpoint, train
 
     cfg, env, agent, lib = setup
@@ -209,8 +209,12 @@ def test_portable_checkpoint_restores_every_field_bitwise_and_continues(setup, c
     summary, cont = runner.run(cfg, env, agent, lib, tmp_path / "b", init_from=portable, quiet=True,
                                compiled=compiled)
     assert int(cont.update) == cfg.num_updates and summary["wall_min"] > meta["wall_min"]
+    # the continued run's metrics.csv starts with the first run's rows (the portable
+    # checkpoint carries them), so its learning curve starts at update 1
     rows = list(csv.DictReader(open(tmp_path / "b" / "metrics.csv")))
-    assert [int(r["update"]) for r in rows] == [3, 4]
+    first = list(csv.DictReader(open(tmp_path / "a" / "metrics.csv")))
+    assert [int(r["update"]) for r in rows] == [1, 2, 3, 4]
+    assert rows[:2] == first
 
 
 def test_portable_checkpoint_of_the_paper_sized_expert_fits_its_limits(tmp_path):

@@ -183,6 +183,7 @@ PORTABLE_FIELDS = ("params", "opt_state", "normalizer", "curriculum", "key", "up
 PORTABLE_SHARD_BYTES = 15 * 2**20
 _SHARD_ARRAY_BYTES = PORTABLE_SHARD_BYTES - 2**18   # room for the npz's own headers
 PORTABLE_MANIFEST = "manifest.json"
+PORTABLE_HISTORY = "metrics.csv"   # the saving run's metrics, for the continued run's curve
 # leaves added after version 1 was first written: a checkpoint without them continues with
 # their fresh value (the start bins' hazards start again from zero)
 PORTABLE_OPTIONAL = frozenset({"['curriculum'].bin_hazard"})
@@ -199,11 +200,14 @@ def _portable_leaves(ts: TrainState):
     return [jax.tree_util.keystr(path) for path, _ in flat], [x for _, x in flat], treedef
 
 
-def save_portable(directory, ts: TrainState, meta: dict | None = None) -> list[Path]:
+def save_portable(directory, ts: TrainState, meta: dict | None = None,
+                  history: Path | None = None) -> list[Path]:
     """Write what continues a run on another machine -- parameters, optimiser state,
     observation normaliser, curriculum, trainer key and update counter; no env state --
     as uncompressed npz shards of at most 15 MiB each plus `manifest.json` (names,
-    shapes, dtypes, `meta`). Replaces `directory` atomically; returns the files."""
+    shapes, dtypes, `meta`). `history`: the run's metrics.csv, copied in beside them
+    (PORTABLE_HISTORY) so that the continued run's learning curve starts at update 1.
+    Replaces `directory` atomically; returns the files."""
     directory = Path(directory)
     names, leaves, _ = _portable_leaves(ts)
     arrays = [np.asarray(x) for x in jax.device_get(leaves)]
@@ -229,6 +233,8 @@ def save_portable(directory, ts: TrainState, meta: dict | None = None) -> list[P
     manifest = {"format": "telegate-jax portable checkpoint", "version": PORTABLE_VERSION,
                 "leaves": entries, "meta": meta or {}}
     (tmp / PORTABLE_MANIFEST).write_text(json.dumps(manifest, indent=1))
+    if history is not None and Path(history).is_file():
+        shutil.copyfile(history, tmp / PORTABLE_HISTORY)
     old = directory.with_name(directory.name + ".old")
     shutil.rmtree(old, ignore_errors=True)
     if directory.exists():

@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import shutil
 import signal
 import sys
 import time
@@ -113,13 +114,25 @@ class Logger:
     def write(self, row: dict):
         if self.fields is None:
             self.fields = list(row)
-            if self.path.exists():  # resumed: keep the header that is there
-                with open(self.path) as f:
-                    header = f.readline().strip().split(",")
-                self.fields = header if header and header[0] else self.fields
-            else:
+            header = []
+            if self.path.exists():  # resumed or continued: keep the rows that are there
+                with open(self.path, newline="") as f:
+                    rows = list(csv.reader(f))
+                header = rows[0] if rows and rows[0] and rows[0][0] else []
+            if not header:
                 with open(self.path, "w", newline="") as f:
                     csv.writer(f).writerow(self.fields)
+            elif set(self.fields) - set(header):
+                # new columns (e.g. a run continued under a config that logs more): widen
+                # the header, earlier rows leave them empty
+                self.fields = header + [k for k in self.fields if k not in header]
+                width = len(self.fields)
+                tmp = self.path.with_suffix(".csv.tmp")
+                with open(tmp, "w", newline="") as f:
+                    csv.writer(f).writerows([self.fields] + [r + [""] * (width - len(r)) for r in rows[1:]])
+                tmp.replace(self.path)
+            else:
+                self.fields = header
         with open(self.path, "a", newline="") as f:
             csv.writer(f).writerow([row.get(k, "") for k in self.fields])
         if self.tb is not None:
@@ -201,6 +214,10 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
         if init_from:
             ts, meta = ckpt.load_portable(init_from, ts)
             wall_offset_min = float(meta.get("wall_min", 0.0))
+            history = Path(init_from) / ckpt.PORTABLE_HISTORY
+            if history.is_file():  # the continued run's curve starts where the first began
+                shutil.copyfile(history, run_dir / "metrics.csv")
+                truncate_metrics(run_dir / "metrics.csv", int(ts.update))
     (run_dir / "config.json").write_text(cfg.to_json_best_effort(indent=2))
     shape_cfg = cfg.copy_and_resolve_references()
     for field in ("num_updates", "checkpoint_every", "keep_checkpoints", "tensorboard", "name",
@@ -245,7 +262,8 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
         checkpointer.save(u, ts)
         ckpt.save_portable(run_dir / "portable", ts, {
             "update": u, "env_steps": u * steps_per_update, "wall_min": wall_min(),
-            "config": cfg.get("name", ""), "recipe": cfg.get("recipe", "")})
+            "config": cfg.get("name", ""), "recipe": cfg.get("recipe", "")},
+            history=run_dir / "metrics.csv")
 
     try:
         wall_limit = 60.0 * cfg.get("max_wall_minutes", 0.0)
