@@ -231,9 +231,17 @@ def test_portable_checkpoint_of_the_paper_sized_expert_fits_its_limits(tmp_path)
                           normalizer=agent.init_normalizer(obs), curriculum=curriculum.init(19),
                           env_state=None, policy_keys=None, key=jax.random.PRNGKey(1),
                           update=jax.numpy.zeros((), jax.numpy.int32))
-    files = checkpoint.save_portable(tmp_path / "p", ts, {"update": 0})
+    # with the metrics of a long run (3000 updates, 120 columns of full-precision floats)
+    rng = np.random.default_rng(0)
+    history = tmp_path / "metrics.csv"
+    rows = [",".join(["update"] + [f"m{j}" for j in range(119)])]
+    rows += [",".join([str(u)] + [repr(float(x)) for x in rng.normal(size=119)]) for u in range(1, 3001)]
+    history.write_text("\n".join(rows) + "\n")
+    files = checkpoint.save_portable(tmp_path / "p", ts, {"update": 0}, history=history)
     sizes = [f.stat().st_size for f in files]
     assert max(sizes) <= 15 * 2**20 and sum(sizes) <= 60 * 2**20, sizes
+    assert checkpoint.copy_portable_history(tmp_path / "p", tmp_path / "back.csv")
+    assert (tmp_path / "back.csv").read_bytes() == history.read_bytes()
     from telegate_jax.nets.policy import Actor
 
     def like(hidden):
@@ -262,6 +270,10 @@ def test_portable_checkpoint_of_the_paper_sized_expert_fits_its_limits(tmp_path)
     (tmp_path / "p" / "manifest.json").write_text(json.dumps(manifest))
 
     error = checkpoint.PortableCheckpointError
+    gz = tmp_path / "p" / checkpoint.PORTABLE_HISTORY
+    gz.write_bytes(gz.read_bytes()[:1000])                                         # cut short
+    with pytest.raises(error, match=r"metrics\.csv\.gz: cannot read"):
+        checkpoint.copy_portable_history(tmp_path / "p", tmp_path / "back.csv")
     with pytest.raises(error, match=r"manifest.json: does not fit this config"):
         checkpoint.load_portable(tmp_path / "p", like((64, 64)))                   # other layers
     with pytest.raises(error, match=r"part-\d+\.npz: field .*actor.* is float32"):

@@ -17,6 +17,7 @@ with fresh envs.
 
 from __future__ import annotations
 
+import gzip
 import hashlib
 import json
 import shutil
@@ -183,7 +184,9 @@ PORTABLE_FIELDS = ("params", "opt_state", "normalizer", "curriculum", "key", "up
 PORTABLE_SHARD_BYTES = 15 * 2**20
 _SHARD_ARRAY_BYTES = PORTABLE_SHARD_BYTES - 2**18   # room for the npz's own headers
 PORTABLE_MANIFEST = "manifest.json"
-PORTABLE_HISTORY = "metrics.csv"   # the saving run's metrics, for the continued run's curve
+# the saving run's metrics, for the continued run's curve; gzip keeps a long run's
+# thousands of rows a small part of the checkpoint's size
+PORTABLE_HISTORY = "metrics.csv.gz"
 # leaves added after version 1 was first written: a checkpoint without them continues with
 # their fresh value (the start bins' hazards start again from zero)
 PORTABLE_OPTIONAL = frozenset({"['curriculum'].bin_hazard"})
@@ -234,7 +237,9 @@ def save_portable(directory, ts: TrainState, meta: dict | None = None,
                 "leaves": entries, "meta": meta or {}}
     (tmp / PORTABLE_MANIFEST).write_text(json.dumps(manifest, indent=1))
     if history is not None and Path(history).is_file():
-        shutil.copyfile(history, tmp / PORTABLE_HISTORY)
+        with open(history, "rb") as src, open(tmp / PORTABLE_HISTORY, "wb") as raw, \
+                gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as dst:
+            shutil.copyfileobj(src, dst)
     old = directory.with_name(directory.name + ".old")
     shutil.rmtree(old, ignore_errors=True)
     if directory.exists():
@@ -242,6 +247,20 @@ def save_portable(directory, ts: TrainState, meta: dict | None = None,
     tmp.rename(directory)
     shutil.rmtree(old, ignore_errors=True)
     return sorted(directory.iterdir())
+
+
+def copy_portable_history(directory, dest) -> bool:
+    """Write the metrics.csv a portable checkpoint carries to `dest`; False when it
+    carries none (written before it did, or by `save_portable` without `history`)."""
+    path = Path(directory) / PORTABLE_HISTORY
+    if not path.is_file():
+        return False
+    try:
+        with gzip.open(path, "rb") as src, open(dest, "wb") as dst:
+            shutil.copyfileobj(src, dst)
+    except (OSError, EOFError) as exc:
+        raise PortableCheckpointError(f"{path}: cannot read ({exc})") from None
+    return True
 
 
 def read_portable_manifest(directory) -> dict:

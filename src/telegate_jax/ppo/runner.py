@@ -12,7 +12,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import shutil
 import signal
 import sys
 import time
@@ -214,9 +213,8 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
         if init_from:
             ts, meta = ckpt.load_portable(init_from, ts)
             wall_offset_min = float(meta.get("wall_min", 0.0))
-            history = Path(init_from) / ckpt.PORTABLE_HISTORY
-            if history.is_file():  # the continued run's curve starts where the first began
-                shutil.copyfile(history, run_dir / "metrics.csv")
+            # the continued run's curve starts where the first began
+            if ckpt.copy_portable_history(init_from, run_dir / "metrics.csv"):
                 truncate_metrics(run_dir / "metrics.csv", int(ts.update))
     (run_dir / "config.json").write_text(cfg.to_json_best_effort(indent=2))
     shape_cfg = cfg.copy_and_resolve_references()
