@@ -102,6 +102,9 @@ export TELEGATE_DATA=${TELEGATE_DATA:-$PWD/runs/data}
 unset MUJOCO_GL PYOPENGL_PLATFORM   # the bare machine has no GL loader; nothing here renders
 stamp() { echo "[$(date +%H:%M:%S)] $*"; }
 motions_flag() { [ -n "${MOTIONS:-}" ] && echo "--motions $MOTIONS"; }
+# Python prints a warning as its message line and then the source line that raised it
+# (indented): drop both, not the message alone
+drop_warnings() { awk '/Warning/ {w = 1; next} w && /^  / {w = 0; next} {w = 0; print; fflush()}'; }
 
 case "${1:-}" in
   track)
@@ -120,7 +123,7 @@ case "${1:-}" in
     timeout -s INT "${DEADLINE_S:-500}" python -m telegate_jax.train \
         --config "${CONFIG:-experiments/walk_run.py}" $(motions_flag) --run_dir "$RUN" \
         --config.name="$RUN_NAME" --config.checkpoint_every=100 $resume ${TRAIN_ARGS:-} \
-        2>&1 | tr '\r' '\n' | grep -v Warning | tee -a "$OUT/train.log" | grep -v '^\[' 
+        2>&1 | tr '\r' '\n' | drop_warnings | tee -a "$OUT/train.log" | grep -v '^\[' 
     rc=$?
     kill "$copier" 2>/dev/null
     stamp "training ended ($rc)"
@@ -148,7 +151,7 @@ case "${1:-}" in
       (timeout -s INT "${DEADLINE_S:-500}" python -m telegate_jax.train \
           --config "${CONFIG:-experiments/walk_run.py}" $(motions_flag) --run_dir "$run" \
           --config.name=ab_$v --config.checkpoint_every=100 $resume ${!args:-} 2>&1 \
-          | tr '\r' '\n' | grep -v Warning >> "$OUT/train_$v.log") &
+          | tr '\r' '\n' | drop_warnings >> "$OUT/train_$v.log") &
       pids="$pids $!"
     done
     (while sleep 20; do for v in a b; do cp runs/ab_$v/metrics.csv "$OUT/metrics_$v.csv" 2>/dev/null; done; done) &
@@ -177,7 +180,7 @@ case "${1:-}" in
       # word splitting of $args is wanted: they are separate flags
       (CUDA_VISIBLE_DEVICES=$((i % ngpu)) timeout -s INT "${DEADLINE_S:-500}" python -m telegate_jax.train \
           --config "$config" --run_dir "$run" --config.name="$name" --config.checkpoint_every=100 \
-          $resume ${args:-} 2>&1 | tr '\r' '\n' | grep -v Warning >> "$run/gpu_train.log") &
+          $resume ${args:-} 2>&1 | tr '\r' '\n' | drop_warnings >> "$run/gpu_train.log") &
       names+=("$name"); pids+=($!)
     done
     pack() {
@@ -201,7 +204,7 @@ case "${1:-}" in
     rm -rf /tmp/report /tmp/policy
     stamp "evaluate"
     python -m telegate_jax.evaluate --run "$RUN" $(motions_flag) --seeds "${SEEDS:-2}" --out /tmp/report \
-        2>&1 | grep -v Warning | tee "$OUT/evaluate.log"
+        2>&1 | drop_warnings | tee "$OUT/evaluate.log"
     rc=$?
     stamp "export"
     python -m telegate_jax.export --run "$RUN" --out /tmp/policy 2>&1 | tee -a "$OUT/evaluate.log"
@@ -213,23 +216,23 @@ case "${1:-}" in
   envbench)
     python -m telegate_jax.envs.bench --profile "${PROFILE:-fast}" --num-envs ${ENVS:-4096 8192 16384 32768} \
         --contacts whole --env-steps "${ENV_STEPS:-393216}" $(motions_flag) --json "$OUT/envbench.json" \
-        2>&1 | grep -v Warning | tee "$OUT/envbench.log"
+        2>&1 | drop_warnings | tee "$OUT/envbench.log"
     ;;
   trainrate)
     python bench/train_rate.py --config "${CONFIG:-experiments/walk_run.py}" $(motions_flag) ${TRAIN_ARGS:-} \
-        --json "$OUT/train_rate.json" 2>&1 | grep -v Warning | tee "$OUT/train_rate.log"
+        --json "$OUT/train_rate.json" 2>&1 | drop_warnings | tee "$OUT/train_rate.log"
     ;;
   netbench)
     python bench/net_precision.py --repeats 5 --precisions ${PRECISIONS:-float32 tensorfloat32 BF16_BF16_F32} \
-        ${MICRO_ARGS:-} --json "$OUT/net_precision.json" 2>&1 | grep -v Warning | tee "$OUT/net_precision.log"
+        ${MICRO_ARGS:-} --json "$OUT/net_precision.json" 2>&1 | drop_warnings | tee "$OUT/net_precision.log"
     ;;
   netparts)
     python bench/net_parts.py --repeats 5 --precision "${PRECISION:-tensorfloat32}" --attention einsum broadcast \
-        --json "$OUT/net_parts.json" 2>&1 | grep -v Warning | tee "$OUT/net_parts.log"
+        --json "$OUT/net_parts.json" 2>&1 | drop_warnings | tee "$OUT/net_parts.log"
     ;;
   profile)
     python bench/profile_update.py --config "${CONFIG:-experiments/walk_run.py}" $(motions_flag) ${TRAIN_ARGS:-} \
-        --json "$OUT/profile_update.json" 2>&1 | grep -v Warning | tee "$OUT/profile_update.log"
+        --json "$OUT/profile_update.json" 2>&1 | drop_warnings | tee "$OUT/profile_update.log"
     ;;
   probe)
     end=$(( $(date +%s) + ${DEADLINE_S:-450} ))
@@ -237,20 +240,20 @@ case "${1:-}" in
     stamp "net_precision ($(left) s left)"
     timeout "$(( $(left) * 35 / 100 ))" python bench/net_precision.py --repeats 3 --precisions tensorfloat32 \
         --vae-dtype float32 bfloat16 --recon-fraction 1 0.25 --json "$OUT/net_precision.json" 2>&1 \
-        | grep -v Warning | tee "$OUT/net_precision.log" | tail -7
+        | drop_warnings | tee "$OUT/net_precision.log" | tail -7
     stamp "profile ($(left) s left)"
     timeout "$(( $(left) * 65 / 100 ))" python bench/profile_update.py --config "${CONFIG:-experiments/walk_run.py}" \
-        $(motions_flag) --updates 1 --top 30 --json "$OUT/profile_update.json" 2>&1 | grep -v Warning \
+        $(motions_flag) --updates 1 --top 30 --json "$OUT/profile_update.json" 2>&1 | drop_warnings \
         | tee "$OUT/profile_update.log" | tail -50
     stamp "solvercap ($(left) s left)"
     [ "$(left)" -gt 30 ] && timeout "$(left)" python bench/solver_cap_rate.py --num-envs "${ENVS:-8192}" \
-        --steps "${STEPS:-48}" --variants 0:6 0:6:lower_legs 3:6 $(motions_flag) 2>&1 | grep -v Warning \
+        --steps "${STEPS:-48}" --variants 0:6 0:6:lower_legs 3:6 $(motions_flag) 2>&1 | drop_warnings \
         | tee "$OUT/solver_cap_rate.log" | tail -8
     stamp "probe done"
     ;;
   solvercap)
     python bench/solver_cap_rate.py --num-envs "${ENVS:-8192}" --steps "${STEPS:-48}" \
-        ${VARIANTS:+--variants $VARIANTS} $(motions_flag) 2>&1 | grep -v Warning | tee "$OUT/solver_cap_rate.log"
+        ${VARIANTS:+--variants $VARIANTS} $(motions_flag) 2>&1 | drop_warnings | tee "$OUT/solver_cap_rate.log"
     ;;
   *)
     sed -n '2,/^[^#]/p' "$0" | grep '^#' >&2
