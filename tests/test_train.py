@@ -2,6 +2,7 @@
 
 import csv
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -124,6 +125,10 @@ def test_train_cli_smoke_run(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "checkpoint:" in proc.stdout and (out / "checkpoints" / "2").is_dir()
     assert "Waiting for previous save" not in proc.stderr     # orbax's noise stays out of the progress line
+    # stderr is a pipe here, not a terminal: one whole progress line per update, no redraws
+    updates = [re.search(r"update (\d+/\d+)", line)[1] for line in proc.stderr.splitlines()
+               if line.startswith("[")]
+    assert updates == ["1/2", "2/2"] and "\r" not in proc.stderr, proc.stderr[-2000:]
     assert "compiling the training update" in proc.stderr     # said before the long first update
     assert "; SR " in proc.stdout                             # the in-training evaluation ran
     rows = list(csv.DictReader(open(out / "metrics.csv")))

@@ -27,24 +27,22 @@ configure_offscreen()  # before mujoco is imported: contact-sheet renders offscr
 
 import numpy as np  # noqa: E402
 
-from telegate_jax import robot  # noqa: E402
+from telegate_jax import console, robot  # noqa: E402
 from telegate_jax.motion import checks, formats, library  # noqa: E402
 from telegate_jax.motion.formats import MotionFormatError  # noqa: E402
 
 
 def progress_printer(label: str):
-    """A one-line stderr progress bar with rate and ETA."""
+    """A stderr progress bar with rate and ETA (in a log: a line every 5 s at most)."""
     start = time.monotonic()
+    line = console.ProgressLine(sys.stderr, min_interval_s=5.0)
 
     def show(done, total, name=""):
         elapsed = time.monotonic() - start
         eta = elapsed / done * (total - done) if done else 0.0
         bar = "#" * int(30 * done / max(total, 1))
-        sys.stderr.write(f"\r{label} [{bar:<30}] {done}/{total} {elapsed:5.1f}s "
-                         f"eta {eta:5.1f}s {name[:24]:<24}")
-        if done >= total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
+        line.show(f"{label} [{bar:<30}] {done}/{total} {elapsed:5.1f}s "
+                  f"eta {eta:5.1f}s {name[:24]:<24}", final=done >= total)
 
     return show
 

@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from telegate_jax import console
 from telegate_jax.ppo import checkpoint as ckpt
 from telegate_jax.ppo import train
 
@@ -164,7 +165,7 @@ def _progress(update, total, env_steps, rate, eta, metrics):
     bar = "#" * int(20 * update / max(total, 1))
     sr = metrics.get("eval/sr")
     eta_txt = "   -  " if eta is None else f"{eta / 60:6.1f}"  # None: the first update compiled
-    return (f"\r[{bar:<20}] update {update}/{total}  {env_steps:>12,} steps  "
+    return (f"[{bar:<20}] update {update}/{total}  {env_steps:>12,} steps  "
             f"{rate:9.0f} steps/s  eta {eta_txt} min  "
             f"tracking reward {_fmt_value(metrics.get('rollout/tracking_reward'), '.2f'):>5}  "
             f"ep len {_fmt_value(metrics.get('rollout/episode_length'), '.1f'):>5}  "
@@ -245,6 +246,7 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
         sys.stderr.write(f"envs reset and parameters ready ({time.time() - started_at:.0f} s after start); "
                          f"compiling the training update (its first run)...\n")
         sys.stderr.flush()
+    progress = console.ProgressLine(sys.stderr)
     t_start = time.monotonic()
     last_saved = start_update
     compile_s = None
@@ -302,9 +304,8 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
                 wall_left = wall_limit - (time.monotonic() - t_start) if wall_limit else None
                 eta = (eta_s(u, cfg.num_updates, steady_s / (u - start_update - 1), wall_left)
                        if u - start_update > 1 else None)
-                sys.stderr.write(_progress(u, cfg.num_updates, u * steps_per_update,
-                                           steps_per_update / dt, eta, {**metrics, **last_eval}))
-                sys.stderr.flush()
+                progress.show(_progress(u, cfg.num_updates, u * steps_per_update,
+                                        steps_per_update / dt, eta, {**metrics, **last_eval}))
             if cfg.checkpoint_every and u % cfg.checkpoint_every == 0:
                 save(u)
                 last_saved = u
@@ -316,8 +317,7 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
             evaluator.close()
         logger.close()
         checkpointer.close()
-        if not quiet:
-            sys.stderr.write("\n")
+        progress.end()
     try:
         peak = jax.local_devices()[0].memory_stats().get("peak_bytes_in_use")
     except (AttributeError, TypeError):  # CPU backends keep no statistics
