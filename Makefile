@@ -2,6 +2,8 @@
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
+# `make install EXTRAS=dev,cuda12` on an NVIDIA GPU machine (jax's CUDA 12 plugin)
+EXTRAS ?= dev
 export JAX_PLATFORMS ?= cpu
 
 .PHONY: install system-deps test test-serial test-fast lint bench bench-teleop demo pipeline synth gpu-prep clean
@@ -9,7 +11,7 @@ export JAX_PLATFORMS ?= cpu
 install: system-deps
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/pip install -q -e '.[$(EXTRAS)]'
 	@echo "installed into $(VENV); run 'make demo' or 'make test'"
 
 # libosmesa6 renders offscreen without a GPU; installed when we may (root + apt).

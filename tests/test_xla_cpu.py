@@ -38,3 +38,32 @@ def test_the_setting_is_added_once_and_a_users_own_value_is_kept():
     env.pop("XLA_FLAGS")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env).stdout
     assert out.strip() == "--xla_cpu_enable_concurrency_optimized_scheduler=false"
+
+
+PRECISION_CODE = """
+import jax, jax.numpy as jnp
+{before}
+import telegate_jax.envs.tracking
+x = jnp.ones((4, 4))
+print(jax.config.jax_default_matmul_precision)
+print("HIGHEST" in jax.jit(lambda a: a @ a).lower(x).as_text())
+"""
+
+
+def _precision_after_import(before="", **env_vars):
+    env = {k: v for k, v in os.environ.items() if k != "JAX_DEFAULT_MATMUL_PRECISION"}
+    env.update(JAX_PLATFORMS="cpu", **env_vars)
+    proc = subprocess.run([sys.executable, "-c", PRECISION_CODE.format(before=before)],
+                          capture_output=True, text=True, env=env, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc.stdout.split()[-2:]
+
+
+def test_the_physics_gets_float32_matmuls_unless_the_user_chose_a_precision():
+    """On a GPU jax's default precision lets XLA use TF32 for float32 matmuls, which MJX's
+    solver cannot take: importing the envs sets `highest` (it shows in the lowered dot),
+    but a value set by environment or by jax.config.update stays."""
+    assert _precision_after_import() == ["highest", "True"]
+    assert _precision_after_import(JAX_DEFAULT_MATMUL_PRECISION="bfloat16") == ["bfloat16", "False"]
+    set_first = "jax.config.update('jax_default_matmul_precision', 'tensorfloat32')"
+    assert _precision_after_import(set_first) == ["tensorfloat32", "False"]
