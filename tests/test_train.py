@@ -120,10 +120,13 @@ def test_train_cli_smoke_run(tmp_path):
            "--config.update_epochs=1", "--config.num_updates=2", "--config.tensorboard=True",
            "--config.checkpoint_every=1", "--config.eval_every=1", "--config.eval_seeds=1",
            "--config.env.max_episode_steps=30",
-           f"--motions={motions}", f"--run_dir={out}"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1200)
+           f"--motions={motions}", "--run_dir=cli"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1200, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "checkpoint:" in proc.stdout and (out / "checkpoints" / "2").is_dir()
+    # paths below the working directory are printed relative to it, as the user gave them
+    assert f"checkpoint: {Path('cli', 'checkpoints', '2')} (portable: {Path('cli', 'portable')})" \
+        in proc.stdout, proc.stdout
+    assert (out / "checkpoints" / "2").is_dir()
     assert "Waiting for previous save" not in proc.stderr     # orbax's noise stays out of the progress line
     # stderr is a pipe here, not a terminal: one whole progress line per update, no redraws
     updates = [re.search(r"update (\d+/\d+)", line)[1] for line in proc.stderr.splitlines()

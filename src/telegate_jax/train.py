@@ -122,9 +122,19 @@ def main(argv):
           f"tracking reward {f.get('rollout/tracking_reward', nan):.3f}, "
           f"episode length {f.get('rollout/episode_length', nan):.1f}"
           + (f"; SR {100 * sr:.1f} % ({summary['eval_s']:.0f} s of evaluation)" if sr is not None else ""))
-    print(f"checkpoint: {summary['checkpoint']} (portable: {summary['portable']})")
+    print(f"checkpoint: {_shown(summary['checkpoint'])} (portable: {_shown(summary['portable'])})")
     print(f"logs: {run_dir / 'metrics.csv'}, TensorBoard: {run_dir / 'tb'}")
     return 0
+
+
+def _shown(path) -> str:
+    """`path` relative to the working directory when it lies below it (orbax keeps
+    absolute paths), else as it is."""
+    path = Path(path)
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
 
 
 def print_help():
