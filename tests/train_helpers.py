@@ -51,9 +51,21 @@ def tiny_config(**overrides):
     return c
 
 
+_SCORERS = {}  # one jitted scorer per setup: a second trace of the same program can lower
+# to a module that differs in its private function numbering, and so miss the compile cache
+
+
 def deterministic_score(env, agent, params, normalizer, library, num_envs=2, steps=80, seed=123):
     """Mean survival (steps, capped) and mean tracking reward per alive step of the
     deterministic policy, with noise, randomisation and pushes off, from fixed resets."""
+    key = (id(env), id(agent), id(library), num_envs, steps, seed)
+    if key not in _SCORERS:
+        _SCORERS[key] = (_make_scorer(env, agent, library, num_envs, steps, seed), env, agent, library)
+    survival, track = _SCORERS[key][0](params, normalizer)
+    return float(survival), float(track)
+
+
+def _make_scorer(env, agent, library, num_envs, steps, seed):
     import jax
     import jax.numpy as jnp
 
@@ -78,8 +90,7 @@ def deterministic_score(env, agent, params, normalizer, library, num_envs=2, ste
         _, (alive, track) = jax.lax.scan(body, (state, jnp.ones(num_envs, bool)), None, length=steps)
         return alive.sum(0).mean(), track.sum() / jnp.maximum(alive.sum(), 1)
 
-    survival, track = run(params, normalizer)
-    return float(survival), float(track)
+    return run
 
 
 def two_group_library():
