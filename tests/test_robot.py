@@ -81,3 +81,70 @@ def test_groups_and_categories():
     assert robot.BODY_NAMES[robot.FEET[0]] == "left_ankle_roll_link"
     with pytest.raises(ValueError, match="unknown motion category"):
         robot.category_index("swim")
+
+
+def _forward_state(qpos, torques):
+    """MuJoCo's forward dynamics at (qpos, 0 velocity) under the motor torques: qacc, and
+    the model with its joint friction off (the inverse dynamics leaves it out)."""
+    model = mujoco.MjModel.from_xml_path(str(robot.scene_xml()))
+    model.dof_frictionloss[:] = 0.0
+    data = mujoco.MjData(model)
+    data.qpos[:], data.ctrl[:] = qpos, torques
+    mujoco.mj_forward(model, data)
+    return model, data.qacc.copy()
+
+
+def _inverse(qpos, qacc):
+    from conftest import bench_module
+
+    effort = bench_module("reference_effort")
+    model = effort.scene_model()
+    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+    return effort.frame_effort(model, mujoco.MjData(model), qpos, np.zeros(model.nv), qacc,
+                               effort.sole_points(model), effort.pyramid(1.0))
+
+
+def test_reference_effort_recovers_the_torques_of_a_robot_in_the_air(model):
+    """bench/reference_effort.py: in flight no sole may push, and the inverse dynamics of
+    MuJoCo's own forward step gives back the motor torques and no base residual."""
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key("stand").id)
+    qpos = data.qpos.copy()
+    qpos[2] += 1.0
+    torques = np.random.default_rng(0).uniform(-0.5, 0.5, robot.NUM_JOINTS) * robot.TORQUE_LIMITS
+    _, qacc = _forward_state(qpos, torques)
+    out = _inverse(qpos, qacc)
+    assert out["points"] == 0
+    np.testing.assert_allclose(out["tau"], torques, atol=1e-6)
+    assert np.abs(out["base_force"]).max() < 1e-6 and np.abs(out["base_torque"]).max() < 1e-6
+
+
+def test_reference_effort_finds_the_ground_reaction_of_a_standing_robot(model):
+    """Standing on both soles under holding torques: the soles' reaction supplies the base
+    (residual under 0.1 % of the weight) and the torso's joints get their torques back
+    exactly (the split between the feet, which the legs' torques depend on, is free)."""
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key("stand").id)
+    for _ in range(500):  # settle under PD about the keyframe
+        pd = robot.KP * (robot.DEFAULT_JOINT_POS - data.qpos[7:]) - robot.KD * data.qvel[6:]
+        data.ctrl[:] = np.clip(pd, -robot.TORQUE_LIMITS, robot.TORQUE_LIMITS)
+        mujoco.mj_step(model, data)
+    qpos, torques = data.qpos.copy(), data.ctrl.copy()
+    free, qacc = _forward_state(qpos, torques)
+    out = _inverse(qpos, qacc)
+    weight = mujoco.mj_getTotalmass(free) * 9.81
+    assert out["points"] == 8
+    assert np.linalg.norm(out["base_force"]) < 1e-3 * weight
+    torso = np.r_[robot.WAIST_JOINTS, robot.ARM_JOINTS]
+    np.testing.assert_allclose(out["tau"][torso], torques[torso], atol=1e-6)
+    assert np.abs(out["tau"] - torques).max() < 2.0  # N m: the least-norm split is near MuJoCo's
+
+
+def test_reference_effort_bench_tables_synthetic_clips(capsys):
+    from conftest import bench_module
+
+    assert bench_module("reference_effort").main(["--minutes", "0.3", "--categories", "walk"]) == 0
+    out = capsys.readouterr().out
+    rows = {ln.split("|")[1].strip(): ln for ln in out.splitlines() if ln.startswith("| ")}
+    assert "left_hip_pitch" in rows and "airborne" in rows, out
+    assert rows["airborne"].split("|")[2].strip() == "0.0 %"  # a walk keeps a sole down
