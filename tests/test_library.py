@@ -150,3 +150,15 @@ def test_synthetic_library_asked_for_at_once_is_generated_once(tmp_path):
         results.append(out.split()[-2:])
     assert sorted(how for how, _ in results) == ["generated", "read"], results
     assert results[0][1] == results[1][1]
+
+
+def test_the_synthetic_cache_is_named_by_the_generator_version(tmp_path, monkeypatch):
+    """A changed generator (a new VERSION) must not read the clips an older one cached."""
+    from telegate_jax.motion.synth import library as synth_library
+
+    monkeypatch.setenv("TELEGATE_DATA", str(tmp_path))
+    now = library.synthetic_cache_dir(6.0, 0)
+    monkeypatch.setattr(synth_library, "VERSION", synth_library.VERSION + 1)
+    later = library.synthetic_cache_dir(6.0, 0)
+    assert now != later and now.parent == later.parent == tmp_path / "synth"
+    assert f"v{synth_library.VERSION}_" in later.name

@@ -322,9 +322,13 @@ def load(path) -> MotionLibrary:
 # ---------------------------------------------------------------- the embedded default
 
 def synthetic_cache_dir(minutes: float, seed: int) -> Path:
+    """Where the synthetic library of (minutes, seed) is cached: named by the generator's
+    version too, so a changed generator never reads an older generator's clips."""
+    from telegate_jax.motion.synth.library import VERSION  # light: mink loads on first clip
+
     base = os.environ.get("TELEGATE_DATA") or Path(
         os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "telegate_jax"
-    return Path(base) / "synth" / f"seed{seed}_{minutes:g}min"
+    return Path(base) / "synth" / f"v{VERSION}_seed{seed}_{minutes:g}min"
 
 
 def default_library(*, minutes: float = 6.0, seed: int = 0, groups=None,
