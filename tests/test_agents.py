@@ -197,3 +197,37 @@ def test_reconstruction_loss_on_a_fraction_is_that_subsample_of_the_full_loss():
         cfg.vae_recon_fraction = bad
         with pytest.raises(ValueError, match="vae_recon_fraction"):
             expert.make_agent(cfg)
+
+
+def test_alpha_scales_the_residual_once():
+    """The paper names alpha at the actor's output and again in the PD target; applied at
+    both, a run's alpha = 1.5 would bound the residual at 2.25 rad. A saturated actor
+    outputs 1 whatever alpha is, and the deployed target moves 1.5 rad off the reference."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from telegate_jax import deploy, robot
+
+    cfg = train_helpers.tiny_config()
+    cfg.env.alpha = 1.5
+    actor = expert.make_agent(cfg).actor
+    proprio, ref, z = jnp.zeros((1, 96)), jnp.zeros((1, 70)), jnp.zeros((1, 32))
+    params = actor.init(jax.random.PRNGKey(0), proprio, ref, z)
+    last = max(k for k in params["params"]["MLP_0"] if k.startswith("Dense_"))
+    params = jax.tree_util.tree_map_with_path(
+        lambda path, x: x + 100.0 if last in str(path) and "bias" in str(path) else x, params)
+    mean, _ = actor.apply(params, proprio, ref, z)
+    np.testing.assert_array_equal(np.asarray(mean), 1.0)
+
+    stats = lambda n: deploy.Stats(np.zeros(n, np.float32), np.ones(n, np.float32))  # noqa: E731
+    n = robot.NUM_JOINTS
+    saturated = [(np.zeros((96 + 70, n), np.float32), np.full(n, 100.0, np.float32))]
+    numpy_actor = deploy.Expert("walk_run", saturated, None, stats(96), stats(70))
+    action = numpy_actor(np.zeros(96, np.float32), np.zeros(70, np.float32), None)
+    np.testing.assert_array_equal(action, 1.0)
+    meta = {"control": {"alpha": 1.5}, "robot": {"joint_limits": robot.JOINT_LIMITS.tolist()},
+            "observation": {"history_offsets": [-1]}}
+    target = deploy.Policy(meta, [numpy_actor], None).target(action, robot.DEFAULT_JOINT_POS)
+    hip = robot.joint_index("left_hip_pitch_joint")
+    assert target[hip] - robot.DEFAULT_JOINT_POS[hip] == 1.5

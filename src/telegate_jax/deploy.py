@@ -19,7 +19,8 @@ export folder. What it computes is exactly the training code's deterministic act
   (LayerNorm eps 1e-6; 8-head attention with 1/sqrt(head_dim) scaling; feed-forward
   256->512->256 with the tanh form of GELU, flax's default), LayerNorm on the CLS output,
   Dense + ReLU, Dense -> mu (32). log sigma and the decoder are not exported;
-- actor: MLP (512, 512, 256, 256, 128) with ReLU on (o, m, z), tanh, times alpha;
+- actor: MLP (512, 512, 256, 256, 128) with ReLU on (o, m, z), then tanh: the action in
+  [-1, 1], which the PD target scales by alpha once;
 - gate: the same MLP on (o, m) -> K logits; only the argmax expert is evaluated, which
   keeps a 4-expert step inside the 2 ms budget (bench/deploy.md). A "top2" gate (a
   Table-3 baseline) mixes the two best experts with softmax weights over their logits.
@@ -254,7 +255,6 @@ class Expert:
     encoder: Encoder | None
     proprio: Stats
     ref: Stats
-    alpha: float
 
     def __call__(self, o, m, history):
         p, r = self.proprio(o), self.ref(m)
@@ -263,7 +263,7 @@ class Expert:
         else:
             z = self.encoder(self.ref(history))
         x = np.concatenate([p, r, z])
-        return (np.tanh(mlp(x, self.actor)) * np.float32(self.alpha)).astype(np.float32)
+        return np.tanh(mlp(x, self.actor)).astype(np.float32)  # alpha: Policy.target's
 
 
 @dataclass
@@ -416,14 +416,13 @@ def load_policy(folder) -> Policy:
     pdim, rdim = int(obs["proprio_dim"]), int(obs["ref_dim"])
     net = meta["networks"]
     depth = len(net["actor_hidden"]) + 1
-    alpha = float(meta["control"]["alpha"])
     experts = []
     for k, entry in enumerate(meta["experts"]):
         try:
             enc = _encoder(a, f"expert{k}/encoder", net["encoder"]) if entry["use_vae"] else None
             experts.append(Expert(group=str(entry["group"]), actor=_mlp_layers(a, f"expert{k}/actor", depth),
                                   encoder=enc, proprio=_stats(json_path, entry["norm"]["proprio"], pdim),
-                                  ref=_stats(json_path, entry["norm"]["ref"], rdim), alpha=alpha))
+                                  ref=_stats(json_path, entry["norm"]["ref"], rdim)))
         except (KeyError, TypeError) as exc:
             raise PolicyFormatError(json_path, f"experts[{k}]: missing field {exc}") from None
     if not experts:

@@ -1,7 +1,7 @@
 """Mixture-of-experts actor (the GMT-style baseline): K MLP heads on (o_t, m_t, z_t) mixed
 by a learned softmax router on the same input, trained end to end. Each head and the
-router have the actor's hidden sizes; the mixed mean stays in [-alpha, alpha] because
-it is a convex combination of tanh heads."""
+router have the actor's hidden sizes; the mixed mean stays in [-1, 1] because it is a
+convex combination of tanh heads (the env applies alpha, as for `policy.Actor`)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,6 @@ from telegate_jax.nets.policy import HIDDEN, MLP
 class MoEActor(nn.Module):
     num_experts: int = 4
     action_dim: int = 29
-    alpha: float = 1.0
     init_std: float = 0.3
     hidden: tuple = HIDDEN
 
@@ -24,7 +23,7 @@ class MoEActor(nn.Module):
         weights = nn.softmax(MLP(self.hidden, self.num_experts, out_scale=0.01, name="router")(x))
         heads = jnp.stack([jnp.tanh(MLP(self.hidden, self.action_dim, out_scale=0.01,
                                         name=f"head{k}")(x)) for k in range(self.num_experts)], -2)
-        mean = jnp.einsum("...k,...kj->...j", weights, heads) * self.alpha
+        mean = jnp.einsum("...k,...kj->...j", weights, heads)
         log_std = self.param("log_std", nn.initializers.constant(jnp.log(self.init_std)),
                              (self.action_dim,))
         return mean, jnp.broadcast_to(log_std, mean.shape)

@@ -1,7 +1,9 @@
 """Actor and critic MLPs (paper appendix): hidden (512, 512, 256, 256, 128), ReLU.
 
 The actor maps (o_t, m_t, z_t) to the mean of a diagonal Gaussian over the 29 residual
-actions, tanh(.) * alpha; its log standard deviation is a free parameter vector
+actions, tanh(.) in [-1, 1]; the env scales the action by alpha once, in the PD target
+q_ref + alpha a (the paper names alpha at the actor's output and in the target; applied
+at both, a run's alpha would act as alpha squared). Its log standard deviation is a free parameter vector
 (state-independent), initialised at log(init_std). The critic maps the privileged
 observation to a scalar value.
 """
@@ -29,14 +31,13 @@ class MLP(nn.Module):
 
 class Actor(nn.Module):
     action_dim: int = 29
-    alpha: float = 1.0
     init_std: float = 0.3
     hidden: tuple = HIDDEN
 
     @nn.compact
     def __call__(self, proprio, ref, z):
         x = jnp.concatenate([proprio, ref, z], axis=-1)
-        mean = jnp.tanh(MLP(self.hidden, self.action_dim, out_scale=0.01)(x)) * self.alpha
+        mean = jnp.tanh(MLP(self.hidden, self.action_dim, out_scale=0.01)(x))
         log_std = self.param("log_std", nn.initializers.constant(jnp.log(self.init_std)),
                              (self.action_dim,))
         return mean, jnp.broadcast_to(log_std, mean.shape)

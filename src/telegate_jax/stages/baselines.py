@@ -67,8 +67,7 @@ class MoEAgent(expert_lib.ExpertAgent):
 
     def __init__(self, num_experts=4, **kw):
         super().__init__(**kw)
-        self.actor = MoEActor(num_experts=num_experts, alpha=kw.get("alpha", 1.0),
-                              init_std=kw.get("init_std", 0.3))
+        self.actor = MoEActor(num_experts=num_experts, init_std=kw.get("init_std", 0.3))
 
 
 def make_dagger(cfg) -> DaggerAgent:

@@ -36,7 +36,7 @@ class ExpertAgent:
     num_experts = 1
     gated = False
 
-    def __init__(self, *, alpha=1.0, init_std=0.3, use_vae=True, recon_weight=0.5,
+    def __init__(self, *, init_std=0.3, use_vae=True, recon_weight=0.5,
                  kl_weight=5e-4, action_dim=29, attention="einsum", vae_dtype="float32",
                  recon_fraction=1.0):
         if attention not in vae_lib.ATTENTION:
@@ -44,7 +44,7 @@ class ExpertAgent:
         vae_lib.compute_dtype(vae_dtype)  # a clear error for an unknown name
         if not 0.0 < recon_fraction <= 1.0:
             raise ValueError(f"vae_recon_fraction {recon_fraction!r}: expected a fraction in (0, 1]")
-        self.actor = Actor(action_dim=action_dim, alpha=alpha, init_std=init_std)
+        self.actor = Actor(action_dim=action_dim, init_std=init_std)
         self.critic = Critic()
         self.vae = vae_lib.VAE(encoder=vae_lib.Encoder(attention=attention, dtype=vae_dtype),
                                decoder=vae_lib.Decoder(attention=attention, dtype=vae_dtype))
@@ -208,7 +208,7 @@ def expert_config(groups=("walk_run",), name="expert", recipe=recipes.DEFAULT):
 
 def agent_kwargs(cfg) -> dict:
     """ExpertAgent's arguments from a config (also the baselines' agents built on it)."""
-    return dict(alpha=cfg.env.alpha, init_std=cfg.init_std, use_vae=cfg.use_vae,
+    return dict(init_std=cfg.init_std, use_vae=cfg.use_vae,
                 recon_weight=cfg.recon_weight, kl_weight=cfg.kl_weight,
                 attention=cfg.get("vae_attention", "einsum"), vae_dtype=cfg.get("vae_dtype", "float32"),
                 recon_fraction=cfg.get("vae_recon_fraction", 1.0))

@@ -313,7 +313,7 @@ def make_agent(cfg: ml_collections.ConfigDict, *, load=True) -> GateAgent:
     if (first / "config.json").is_file():
         expert = expert_lib.make_agent(run_files.load_config(first))
     else:
-        expert = expert_lib.ExpertAgent(alpha=cfg.env.alpha, use_vae=bool(cfg.expert_use_vae))
+        expert = expert_lib.ExpertAgent(use_vae=bool(cfg.expert_use_vae))
     loader = (lambda: load_experts(dirs)[0]) if load else None
     return GateAgent(len(dirs), expert, mode=cfg.get("gate_mode", "top1"), expert_groups=groups,
                      load_frozen=loader)
