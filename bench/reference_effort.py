@@ -1,7 +1,7 @@
 """What a reference motion asks of the G1: floating-base inverse dynamics of each clip's
 frames, the ground reaction spread over the soles that touch the floor.
 
-    python bench/reference_effort.py [--minutes 3] [--seed 0] [--categories walk run]
+    python bench/reference_effort.py [--minutes 3] [--seed 0] [--version 1] [--categories walk run]
         [--motions PATH ...] [--mu 1.0] [--alpha 1.0] [--json FILE]
 
 Per frame: qvel and qacc by central differences of the reference's qpos (MuJoCo's
@@ -17,7 +17,8 @@ tau = kp (target - q_ref) - kd qd_ref: the residual the policy would have to com
 target - q_ref = (tau + kd qd_ref) / kp, which the actor's tanh keeps below alpha. In a
 double stance the split between the feet is not determined by the motion; the least-norm
 split is taken, so the leg figures there are one feasible demand, not the only one.
-Joint friction (0.02-0.1 N m) is left out. It asserts nothing.
+Joint friction (0.02-0.1 N m) is left out. Also the reference's own kinks: the 99th percentile
+of the second difference of the leg joints and the pelvis. It asserts nothing.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from scipy.optimize import nnls
 from telegate_jax import robot
 from telegate_jax.motion import formats
 from telegate_jax.motion.synth import generate_library
+from telegate_jax.motion.synth.library import VERSION, VERSIONS
 
 # m: a sole point this close to the floor may push on it. Generous, since the least-squares
 # reaction stays zero where the motion needs none; G1 Moves' right sole hovers ~2 cm.
@@ -147,6 +149,23 @@ def effort_stats(efforts: list, alpha: float, weight: float) -> dict:
             "airborne": float(airborne.mean())}
 
 
+KINK_JOINTS = ("hip_pitch", "knee", "ankle_pitch")
+
+
+def kink_stats(clips: list) -> dict:
+    """Frame-to-frame kinks of the reference itself, over every interior frame of the clips:
+    the 99th percentile of the second difference of the leg joints named in `KINK_JOINTS`
+    (degrees, both legs pooled) and of the pelvis position (mm, the norm)."""
+    out = {}
+    for name in KINK_JOINTS:
+        cols = [j for j, n in enumerate(robot.JOINT_NAMES) if n.endswith(f"_{name}_joint")]
+        second = np.concatenate([np.diff(c.joint_pos[:, cols], 2, axis=0).ravel() for c in clips])
+        out[f"{name}_deg"] = float(np.degrees(np.percentile(np.abs(second), 99)))
+    pelvis = np.concatenate([np.linalg.norm(np.diff(c.root_pos, 2, axis=0), axis=1) for c in clips])
+    out["pelvis_mm"] = float(1e3 * np.percentile(pelvis, 99))
+    return out
+
+
 def group_of(clip) -> str:
     return clip.category or clip.name.split("_")[0]
 
@@ -159,6 +178,8 @@ def print_tables(tables: dict, alpha: float) -> None:
                 lambda s: f"{s['base_force_bw']['p50']:.2f} / {s['base_force_bw']['p95']:.2f}",
             "base residual torque p50 / p95 (N m)":
                 lambda s: f"{s['base_torque_nm']['p50']:.1f} / {s['base_torque_nm']['p95']:.1f}"}
+    rows |= {f"kink p99: {k.replace('_deg', ' (deg)').replace('_mm', ' (mm)')}":
+             (lambda s, k=k: f"{s['kinks'][k]:.1f}") for k in tables[groups[0]]["kinks"]}
     for label, cell in rows.items():
         print(f"| {label} | " + " | ".join(cell(tables[g]) for g in groups) + " |")
     print(f"\nper joint: |tau| p95 (N m) / share of frames over the motor limit; PD residual "
@@ -185,13 +206,16 @@ def main(argv=None) -> int:
                    "before the accelerations: a 50 Hz policy and a 10 Hz PD follow no faster "
                    "frame-to-frame kink (0: raw differences)")
     p.add_argument("--alpha", type=float, default=1.0, help="the action scale (the paper's 1.0)")
+    p.add_argument("--version", type=int, default=VERSION,
+                   help=f"the synthetic generator's version, one of {VERSIONS}")
     p.add_argument("--json")
     args = p.parse_args(argv)
     if args.motions:
         clips = [formats.load_clip(f) for f in formats.list_motion_files(args.motions)]
     else:
         with tempfile.TemporaryDirectory() as tmp:
-            generate_library(tmp, minutes=args.minutes, seed=args.seed, categories=args.categories, workers=1)
+            generate_library(tmp, minutes=args.minutes, seed=args.seed, categories=args.categories, workers=1,
+                             version=args.version)
             clips = [formats.load_clip(f) for f in sorted(Path(tmp).glob("*.npz"))]
     clips = [c for c in clips if c.num_frames >= 3]
     if not clips:
@@ -201,6 +225,7 @@ def main(argv=None) -> int:
     efforts = {c.name: (group_of(c), clip_effort(model, c, args.mu, args.smooth)) for c in clips}
     groups = sorted({g for g, _ in efforts.values()})
     tables = {g: effort_stats([e for gg, e in efforts.values() if g in (gg, "all")], args.alpha, weight)
+                 | {"kinks": kink_stats([c for c in clips if g in (group_of(c), "all")])}
               for g in groups + ["all"]}
     print(f"{len(clips)} clips ({sum(c.seconds for c in clips):.0f} s), mu {args.mu:g}, "
           f"smoothing {args.smooth:g} s\n")

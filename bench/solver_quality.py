@@ -5,7 +5,7 @@ step and PD law) with `opt.iterations` (Newton) capped at each of `--caps`, then
 `--ls-caps` under the scene's Newton cap.
 
     python bench/solver_quality.py [--caps 4 3 2 1] [--ls-caps 8 4 2] [--minutes 1.0]
-        [--seed 7] [--json FILE]
+        [--seed 7] [--version 1] [--json FILE]
 
 Why: under `vmap`, MJX's solver loop runs until the slowest env of the batch converged,
 so per-env randomised models pay the cap (4) where identical robots stop after ~2
@@ -31,6 +31,7 @@ import numpy as np
 from telegate_jax import deploy
 from telegate_jax.motion import formats
 from telegate_jax.motion.synth import generate_library
+from telegate_jax.motion.synth.library import VERSION, VERSIONS
 from telegate_jax.teleop import loop, source
 
 MODEL = Path(__file__).resolve().parents[1] / "models" / "walk_run"
@@ -63,11 +64,14 @@ def main(argv=None) -> int:
     p.add_argument("--minutes", type=float, default=1.0, help="synthetic walk + run to replay")
     p.add_argument("--seed", type=int, default=7, help="library seed (training used 0)")
     p.add_argument("--policy", default=str(MODEL))
+    p.add_argument("--version", type=int, default=VERSION,
+                   help=f"the synthetic generator's version, one of {VERSIONS}")
     p.add_argument("--json")
     args = p.parse_args(argv)
     policy = deploy.load_policy(args.policy)
     with tempfile.TemporaryDirectory() as tmp:
-        generate_library(tmp, minutes=args.minutes, seed=args.seed, categories=["walk", "run"], workers=1)
+        generate_library(tmp, minutes=args.minutes, seed=args.seed, categories=["walk", "run"], workers=1,
+                         version=args.version)
         clips = [formats.load_clip(f) for f in sorted(Path(tmp).glob("*.npz"))]
     scene_cap = loop.Simulator(policy.meta).model.opt.iterations
     variants = [(cap, None) for cap in args.caps] + [(scene_cap, ls) for ls in args.ls_caps]

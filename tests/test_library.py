@@ -162,3 +162,18 @@ def test_the_synthetic_cache_is_named_by_the_generator_version(tmp_path, monkeyp
     later = library.synthetic_cache_dir(6.0, 0)
     assert now != later and now.parent == later.parent == tmp_path / "synth"
     assert f"v{synth_library.VERSION}_" in later.name
+
+
+def test_a_runs_synth_version_picks_the_generator(monkeypatch):
+    """`--config.synth_version` reaches the synthetic library; a config from before the
+    field existed gets version 1, the generator it was trained on."""
+    from telegate_jax.stages import expert
+
+    asked = []
+    monkeypatch.setattr(library, "default_library", lambda **kw: asked.append(kw["version"]))
+    cfg = expert.expert_config()
+    cfg.synth_version = 2
+    library.config_library(cfg)
+    del cfg["synth_version"]
+    library.config_library(cfg)
+    assert asked == [2, 1]

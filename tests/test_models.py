@@ -187,3 +187,26 @@ def test_tracking_breakdown_bench_tables_the_shipped_expert(capsys):
     at_bound = [float(ln.split("|")[-2].strip().removesuffix("%")) for ln in joints]
     residual = [float(ln.split("|")[-3]) for ln in joints]
     assert all(0.0 <= v <= 100.0 for v in at_bound) and 0.0 < max(residual) < 57.3
+
+
+def test_run_speed_bench_bins_every_run_once(capsys, tmp_path):
+    """bench/run_speed.py: each generated run lands in the bin of its commanded speed (v2:
+    inside `RUN_SPEEDS[2]`), the bins add up to the "all" row, and the shipped expert's
+    replay error is a real distance."""
+    from conftest import bench_module
+
+    from telegate_jax.motion.synth import locomotion
+
+    out = tmp_path / "runs.json"
+    assert bench_module("run_speed").main(["--minutes", "0.3", "--version", "2", "--bins", "2.4",
+                                           "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    lo, hi = locomotion.RUN_SPEEDS[2]
+    speeds = [c["speed"] for c in result["clips"]]
+    assert speeds and all(lo <= s <= hi for s in speeds)
+    rows = result["rows"]
+    assert rows["all"]["clips"] == len(speeds) == sum(r["clips"] for k, r in rows.items() if k != "all")
+    if "0-2.4" in rows:
+        assert rows["0-2.4"]["clips"] == sum(s < 2.4 for s in speeds)
+    assert all(0 < c["body_mm"] < 500 for c in result["clips"])
+    assert "| all |" in capsys.readouterr().out

@@ -186,3 +186,31 @@ def test_default_workers_follow_the_cpus_this_process_may_use():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "1"
     assert _available_cpus() == len(os.sched_getaffinity(0))
+
+
+def test_generator_version_2_changes_only_the_run_speed():
+    """Version 2 draws the same run as version 1 with the speed's uniform draw mapped onto
+    `RUN_SPEEDS[2]` (so every other draw, and every other category, is unchanged)."""
+    from telegate_jax.motion.synth import locomotion, make_synthetic_clip
+
+    (lo1, hi1), (lo2, hi2) = locomotion.RUN_SPEEDS[1], locomotion.RUN_SPEEDS[2]
+    _, p1, attempts1, _ = make_synthetic_clip("run", 0, 0, 4.0, version=1)
+    _, p2, attempts2, _ = make_synthetic_clip("run", 0, 0, 4.0, version=2)
+    assert attempts1 == attempts2 == 1
+    assert lo2 <= p2["speed"] <= hi2
+    u = (p1["speed"] - lo1) / (hi1 - lo1)
+    assert p2["speed"] == pytest.approx(lo2 + u * (hi2 - lo2), abs=1e-3)   # rounded to 3 digits
+    assert p1["yaw_rate"] == p2["yaw_rate"]
+    walk1, _, _, _ = make_synthetic_clip("walk", 0, 0, 4.0, version=1)
+    walk2, _, _, _ = make_synthetic_clip("walk", 0, 0, 4.0, version=2)
+    np.testing.assert_array_equal(walk1.joint_pos, walk2.joint_pos)
+
+
+def test_unknown_generator_version_is_refused(tmp_path):
+    from telegate_jax.motion import library
+
+    with pytest.raises(ValueError, match=r"version 3: known versions are \(1, 2\)"):
+        generate_library(tmp_path, minutes=0.1, version=3)
+    with pytest.raises(ValueError, match="known versions"):
+        library.synthetic_cache_dir(6.0, 0, 3)
+    assert library.synthetic_cache_dir(6.0, 0, 2).name == "v2_seed0_6min"

@@ -89,7 +89,8 @@ def _library(runs, motions, fps, category=None):
     cfg.groups = ",".join(sorted(groups, key=robot.EXPERT_GROUPS.index))
     cfg.motions = ""
     lib = config_library(cfg)
-    return lib, f"synthetic ({cfg.synth_minutes:g} min, seed {cfg.synth_seed}, groups {cfg.groups or 'all'})"
+    return lib, (f"synthetic ({cfg.synth_minutes:g} min, seed {cfg.synth_seed}, generator "
+                 f"v{cfg.get('synth_version', 1)}, groups {cfg.groups or 'all'})")
 
 
 def _run_names(runs) -> list:

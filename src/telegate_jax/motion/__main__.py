@@ -185,7 +185,7 @@ def cmd_synth(args) -> int:
     start = time.monotonic()
     manifest = synth.generate_library(args.out, minutes=args.minutes, seed=args.seed,
                                       categories=cats, overwrite=args.force,
-                                      progress=progress_printer("synth"))
+                                      progress=progress_printer("synth"), version=args.version)
     clips = manifest["clips"]
     total = sum(c["seconds"] for c in clips.values())
     print(f"wrote {len(clips)} clips ({total:.0f} s) to {args.out} in "
@@ -238,6 +238,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--categories", help=f"comma-separated subset of {','.join(robot.CATEGORIES)}")
     s.add_argument("--force", action="store_true", help="overwrite existing clips")
+    s.add_argument("--version", type=int, default=1,
+                   help="the generator's version: 1 (default) or 2 (runs at 2.0-2.8 m/s)")
     s.set_defaults(func=cmd_synth)
 
     s = sub.add_parser("contact-sheet", help="render a few frames per category to one PNG")

@@ -321,23 +321,30 @@ def load(path) -> MotionLibrary:
 
 # ---------------------------------------------------------------- the embedded default
 
-def synthetic_cache_dir(minutes: float, seed: int) -> Path:
-    """Where the synthetic library of (minutes, seed) is cached: named by the generator's
-    version too, so a changed generator never reads an older generator's clips."""
-    from telegate_jax.motion.synth.library import VERSION  # light: mink loads on first clip
+def _synth_version(version) -> int:
+    from telegate_jax.motion.synth.library import VERSION, check_version  # light: no mink
 
+    return VERSION if version is None else check_version(version)
+
+
+def synthetic_cache_dir(minutes: float, seed: int, version: int | None = None) -> Path:
+    """Where the synthetic library of (minutes, seed) is cached: named by the generator's
+    version too (None: the default version), so a changed generator never reads an older
+    generator's clips."""
+    version = _synth_version(version)
     base = os.environ.get("TELEGATE_DATA") or Path(
         os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "telegate_jax"
-    return Path(base) / "synth" / f"v{VERSION}_seed{seed}_{minutes:g}min"
+    return Path(base) / "synth" / f"v{version}_seed{seed}_{minutes:g}min"
 
 
 def default_library(*, minutes: float = 6.0, seed: int = 0, groups=None,
-                    progress=None) -> MotionLibrary:
+                    progress=None, version: int | None = None) -> MotionLibrary:
     """The synthetic library, generated on first use and cached (clips + library.npz).
     Processes that ask for it at once (runs started side by side on a fresh machine)
     generate it once: the first holds a lock on the cache folder while the others wait
     for it, then read its result."""
-    folder = synthetic_cache_dir(minutes, seed)
+    version = _synth_version(version)
+    folder = synthetic_cache_dir(minutes, seed, version)
     lib_path = folder / "library.npz"
     if not lib_path.is_file():
         folder.mkdir(parents=True, exist_ok=True)
@@ -347,7 +354,7 @@ def default_library(*, minutes: float = 6.0, seed: int = 0, groups=None,
                 from telegate_jax.motion import synth  # lazy: only needed on first use
 
                 synth.generate_library(folder / "clips", minutes=minutes, seed=seed, overwrite=True,
-                                       progress=progress)
+                                       progress=progress, version=version)
                 save(load_motions(folder / "clips"), lib_path, overwrite=True)
     lib = load(lib_path)
     return lib.select_groups(groups) if groups else lib
@@ -370,7 +377,8 @@ def _config_groups(cfg, motions, fps, warn, category=None):
     groups = [g for g in cfg.groups.split(",") if g]
     paths = motions or ([cfg.motions] if cfg.motions else None)
     if not paths:
-        return default_library(minutes=cfg.synth_minutes, seed=cfg.synth_seed, groups=groups)
+        return default_library(minutes=cfg.synth_minutes, seed=cfg.synth_seed, groups=groups,
+                               version=cfg.get("synth_version", 1))
     lib = load_motions(paths, fps=fps, category=category)
     present = {robot.EXPERT_GROUPS[g] for g in set(lib.clip_group.tolist())}
     wanted = [g for g in groups if g in present]

@@ -195,6 +195,7 @@ def expert_config(groups=("walk_run",), name="expert", recipe=recipes.DEFAULT):
     c.motions = ""                       # empty: the synthetic library
     c.synth_minutes = 6.0
     c.synth_seed = 0
+    c.synth_version = 1                  # the generator's (motion.synth.library.VERSIONS)
     c.env = env_config()
     # success rate during training (evaluate.in_training): every eval_every updates, the
     # evaluation protocol on eval_segments_per_category segments per category (0: all) x

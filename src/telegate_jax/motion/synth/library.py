@@ -14,6 +14,7 @@ the clip.
 
 from __future__ import annotations
 
+import functools
 import json
 import multiprocessing as mp
 import os
@@ -36,12 +37,23 @@ CLIP_SECONDS = (4.0, 12.0)
 MIN_SECONDS = {"fall_recovery": 8.0}
 MAX_ATTEMPTS = 6
 MANIFEST = "manifest.json"
+# The generator's versions; a changed generator gets a new one, so caches and manifests
+# never mix them. 2 runs at 2.0-2.8 m/s instead of 2.0-4.0 (`locomotion.RUN_SPEEDS`),
+# everything else as 1. VERSION: the default.
+VERSIONS = (1, 2)
 VERSION = 1
 
 
-def _planner(category: str):
+def check_version(version) -> int:
+    if version not in VERSIONS:
+        raise ValueError(f"synthetic generator version {version!r}: known versions are {VERSIONS}")
+    return int(version)
+
+
+def _planner(category: str, version: int):
     from telegate_jax.motion.synth import dance, fall, jump, locomotion, martial
-    return {"walk": locomotion.plan_walk, "run": locomotion.plan_run,
+    return {"walk": locomotion.plan_walk,
+            "run": functools.partial(locomotion.plan_run, speeds=locomotion.RUN_SPEEDS[version]),
             "dance": dance.plan_dance, "martial_arts": martial.plan_martial_arts,
             "fall_recovery": fall.plan_fall_recovery, "jump": jump.plan_jump}[category]
 
@@ -76,7 +88,8 @@ def _clip_seed(seed: int, cat_idx: int, index: int, attempt: int) -> list[int]:
     return [int(seed), int(cat_idx), int(index), int(attempt)]
 
 
-def make_synthetic_clip(category: str, seed: int, index: int, seconds: float):
+def make_synthetic_clip(category: str, seed: int, index: int, seconds: float,
+                        version: int = VERSION):
     """(Clip, params, attempts): the first draw of this clip that passes the checks."""
     from telegate_jax.motion.synth.ik import Solver
     cat_idx = robot.category_index(category)
@@ -85,7 +98,7 @@ def make_synthetic_clip(category: str, seed: int, index: int, seconds: float):
     failures = []
     for attempt in range(MAX_ATTEMPTS):
         rng = np.random.default_rng(np.random.SeedSequence(_clip_seed(seed, cat_idx, index, attempt)))
-        motion, params = _planner(category)(rng, seconds)
+        motion, params = _planner(category, check_version(version))(rng, seconds)
         q = solver.solve(motion.plan(params))
         clip = kinematics.make_clip(name, q[:, :3], q[:, 3:7], q[:, 7:], 50.0, fps_out=None,
                                     category=category, source="telegate_jax.motion.synth")
@@ -97,8 +110,8 @@ def make_synthetic_clip(category: str, seed: int, index: int, seconds: float):
 
 
 def _job(args):
-    category, seed, index, seconds, path, overwrite = args
-    clip, params, attempts, failures = make_synthetic_clip(category, seed, index, seconds)
+    category, seed, index, seconds, path, overwrite, version = args
+    clip, params, attempts, failures = make_synthetic_clip(category, seed, index, seconds, version)
     write_npz(clip, path, overwrite=overwrite)
     return {"file": Path(path).name, "category": category,
             "group": robot.GROUP_OF_CATEGORY[category],
@@ -148,7 +161,8 @@ def _available_cpus() -> int:
 
 
 def generate_library(out_dir, minutes: float = 6.0, seed: int = 0, categories=None,
-                     overwrite: bool = False, progress=None, workers: int | None = None) -> dict:
+                     overwrite: bool = False, progress=None, workers: int | None = None,
+                     version: int = VERSION) -> dict:
     """Write the synthetic G1 motion library to `out_dir`; returns the manifest dict.
 
     minutes: total length, split over the categories by the paper's shares
@@ -156,7 +170,9 @@ def generate_library(out_dir, minutes: float = 6.0, seed: int = 0, categories=No
     progress: optional callable(done, total, name) called as clips finish.
     workers: processes (default: one per available CPU, at most one per clip; ~0.1 GB
         each); results do not depend on it.
+    version: the generator's version (`VERSIONS`).
     """
+    version = check_version(version)
     if minutes <= 0:
         raise ValueError(f"minutes must be positive, got {minutes}")
     out_dir = Path(out_dir)
@@ -167,7 +183,8 @@ def generate_library(out_dir, minutes: float = 6.0, seed: int = 0, categories=No
         rng = np.random.default_rng(np.random.SeedSequence([int(seed), cat_idx]))
         lo = max(CLIP_SECONDS[0], MIN_SECONDS.get(cat, 0.0))
         for i, secs in enumerate(clip_lengths(total, rng, lo, CLIP_SECONDS[1])):
-            jobs.append((cat, int(seed), i, secs, str(out_dir / f"{cat}_{i:03d}.npz"), overwrite))
+            jobs.append((cat, int(seed), i, secs, str(out_dir / f"{cat}_{i:03d}.npz"), overwrite,
+                         version))
     workers = min(_available_cpus(), len(jobs)) if workers is None else max(1, int(workers))
     # longest first, so the last job to finish is a short one
     order = sorted(range(len(jobs)), key=lambda k: -jobs[k][3])
@@ -203,7 +220,7 @@ def generate_library(out_dir, minutes: float = 6.0, seed: int = 0, categories=No
     for r in results:
         totals[r["category"]] = round(totals.get(r["category"], 0.0) + r["seconds"], 4)
     manifest = _jsonable({
-        "generator": "telegate_jax.motion.synth", "version": VERSION, "seed": int(seed),
+        "generator": "telegate_jax.motion.synth", "version": version, "seed": int(seed),
         "minutes": float(minutes), "fps": 50.0,
         "categories": list(category_seconds(minutes, categories)),
         "seconds_per_category": totals, "clips": clips,

@@ -245,11 +245,17 @@ def plan_walk(rng: np.random.Generator, seconds: float):
     return m, {"legs": legs}
 
 
-def plan_run(rng: np.random.Generator, seconds: float):
+# Running speeds (m/s) by generator version. Above ~2.8 m/s the synthetic runs ask for more
+# than the G1 has: knee torques beyond the motor limit and, in stance, the ankle at its
+# dorsiflexion limit, where the IK's pelvis zig-zags by 2-6 cm a frame (bench/README §1).
+RUN_SPEEDS = {1: (2.0, 4.0), 2: (2.0, 2.8)}
+
+
+def plan_run(rng: np.random.Generator, seconds: float, speeds=RUN_SPEEDS[1]):
     m = mf.Motion()
     total = int(round(seconds * FPS)) + 1
     m.hold(int(rng.integers(15, 25)))
-    v = rng.uniform(2.0, 4.0)
+    v = rng.uniform(*speeds)
     w = rng.choice([0.0, rng.uniform(-0.5, 0.5)])
     cadence = 2.8 + 0.2 * v + rng.uniform(-0.1, 0.2)
     Ts = int(round(FPS / cadence))
