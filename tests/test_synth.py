@@ -188,9 +188,10 @@ def test_default_workers_follow_the_cpus_this_process_may_use():
     assert _available_cpus() == len(os.sched_getaffinity(0))
 
 
-def test_generator_version_2_changes_only_the_run_speed():
+def test_generator_version_2_changes_only_the_runs_speed_and_stance():
     """Version 2 draws the same run as version 1 with the speed's uniform draw mapped onto
-    `RUN_SPEEDS[2]` (so every other draw, and every other category, is unchanged)."""
+    `RUN_SPEEDS[2]` and the stance shortened to `RUN_STANCE_TRAVEL[2]` of pelvis travel
+    (every other draw, and every other category, unchanged)."""
     from telegate_jax.motion.synth import locomotion, make_synthetic_clip
 
     (lo1, hi1), (lo2, hi2) = locomotion.RUN_SPEEDS[1], locomotion.RUN_SPEEDS[2]
@@ -201,6 +202,8 @@ def test_generator_version_2_changes_only_the_run_speed():
     u = (p1["speed"] - lo1) / (hi1 - lo1)
     assert p2["speed"] == pytest.approx(lo2 + u * (hi2 - lo2), abs=1e-3)   # rounded to 3 digits
     assert p1["yaw_rate"] == p2["yaw_rate"]
+    stance = 2 * p2["Ts"] - p2["Tsw"]
+    assert stance == 4 or stance * p2["speed"] / 50.0 <= locomotion.RUN_STANCE_TRAVEL[2]
     walk1, _, _, _ = make_synthetic_clip("walk", 0, 0, 4.0, version=1)
     walk2, _, _, _ = make_synthetic_clip("walk", 0, 0, 4.0, version=2)
     np.testing.assert_array_equal(walk1.joint_pos, walk2.joint_pos)

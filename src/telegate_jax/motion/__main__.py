@@ -239,7 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--categories", help=f"comma-separated subset of {','.join(robot.CATEGORIES)}")
     s.add_argument("--force", action="store_true", help="overwrite existing clips")
     s.add_argument("--version", type=int, default=1,
-                   help="the generator's version: 1 (default) or 2 (runs at 2.0-2.8 m/s)")
+                   help="the generator's version: 1 (default) or 2 (runs at 2.0-2.8 m/s, shorter stances)")
     s.set_defaults(func=cmd_synth)
 
     s = sub.add_parser("contact-sheet", help="render a few frames per category to one PNG")

@@ -38,8 +38,9 @@ MIN_SECONDS = {"fall_recovery": 8.0}
 MAX_ATTEMPTS = 6
 MANIFEST = "manifest.json"
 # The generator's versions; a changed generator gets a new one, so caches and manifests
-# never mix them. 2 runs at 2.0-2.8 m/s instead of 2.0-4.0 (`locomotion.RUN_SPEEDS`),
-# everything else as 1. VERSION: the default.
+# never mix them. 2 runs at 2.0-2.8 m/s instead of 2.0-4.0, with at most 0.24 m of pelvis
+# travel over a stance foot (`locomotion.RUN_SPEEDS`, `RUN_STANCE_TRAVEL`); everything else
+# as 1. VERSION: the default.
 VERSIONS = (1, 2)
 VERSION = 1
 
@@ -53,7 +54,8 @@ def check_version(version) -> int:
 def _planner(category: str, version: int):
     from telegate_jax.motion.synth import dance, fall, jump, locomotion, martial
     return {"walk": locomotion.plan_walk,
-            "run": functools.partial(locomotion.plan_run, speeds=locomotion.RUN_SPEEDS[version]),
+            "run": functools.partial(locomotion.plan_run, speeds=locomotion.RUN_SPEEDS[version],
+                                     stance_travel=locomotion.RUN_STANCE_TRAVEL[version]),
             "dance": dance.plan_dance, "martial_arts": martial.plan_martial_arts,
             "fall_recovery": fall.plan_fall_recovery, "jump": jump.plan_jump}[category]
 

@@ -245,13 +245,17 @@ def plan_walk(rng: np.random.Generator, seconds: float):
     return m, {"legs": legs}
 
 
-# Running speeds (m/s) by generator version. Above ~2.8 m/s the synthetic runs ask for more
-# than the G1 has: knee torques beyond the motor limit and, in stance, the ankle at its
-# dorsiflexion limit, where the IK's pelvis zig-zags by 2-6 cm a frame (bench/README §1).
+# Runs by generator version: the commanded speed's range (m/s) and the most the pelvis may
+# travel over a stance foot (m). Above ~2.8 m/s, or past ~0.25 m of stance travel, the
+# synthetic runs ask for more than the G1 has: knee torques beyond the motor limit and the
+# stance ankle at its dorsiflexion limit, where the IK's pelvis zig-zags by 2-6 cm a frame
+# (bench/README §1).
 RUN_SPEEDS = {1: (2.0, 4.0), 2: (2.0, 2.8)}
+RUN_STANCE_TRAVEL = {1: np.inf, 2: 0.24}
 
 
-def plan_run(rng: np.random.Generator, seconds: float, speeds=RUN_SPEEDS[1]):
+def plan_run(rng: np.random.Generator, seconds: float, speeds=RUN_SPEEDS[1],
+             stance_travel: float = RUN_STANCE_TRAVEL[1]):
     m = mf.Motion()
     total = int(round(seconds * FPS)) + 1
     m.hold(int(rng.integers(15, 25)))
@@ -259,7 +263,8 @@ def plan_run(rng: np.random.Generator, seconds: float, speeds=RUN_SPEEDS[1]):
     w = rng.choice([0.0, rng.uniform(-0.5, 0.5)])
     cadence = 2.8 + 0.2 * v + rng.uniform(-0.1, 0.2)
     Ts = int(round(FPS / cadence))
-    Tst = max(4, int(round(Ts * rng.uniform(0.26, 0.33))))
+    Tst = int(round(Ts * rng.uniform(0.26, 0.33)))
+    Tst = max(4, min(Tst, int(stance_travel / (v * DT)) if np.isfinite(stance_travel) else Tst))
     Tsw = 2 * Ts - Tst
     n_cmd = max(total - m.n - 2 * Ts - 30, 4 * Ts)
     ramp = int(rng.uniform(1.0, 1.4) * FPS)
