@@ -81,6 +81,9 @@ if [ "${1:-}" = wheels ]; then
     --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
     --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 --platform manylinux1_x86_64 \
     --platform manylinux_2_5_x86_64 --platform any -d .whl "${PKGS[@]}" 2>&1 | grep -v 'is ignored' || true
+  # what training never loads (the studio viewer, the Filament renderer, MJX's test
+  # models: 24 of the 39 MB) stays behind, leaving the carry room for data and checkpoints
+  python3 bench/slim_wheels.py .whl/mujoco-*.whl .whl/mujoco_mjx-*.whl
   cat > .whl/prelude.sh <<'PRELUDE'
 # Source at the start of a GPU command: install the carried wheels, put src/ on the path.
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \

@@ -147,3 +147,32 @@ def test_every_cli_answers_help_with_exit_0():
             failures.append((module, proc.returncode, proc.stdout[:200], proc.stderr[-300:]))
     if failures:
         pytest.fail(str(failures))
+
+
+def test_slim_wheels_drops_the_unused_files_and_their_record_lines(tmp_path):
+    """bench/slim_wheels.py (`make gpu-prep`): the listed files leave the wheel and its
+    RECORD; every other file stays byte for byte."""
+    import zipfile
+
+    from conftest import bench_module
+
+    wheel = tmp_path / "mujoco-0.0-py3-none-any.whl"
+    files = {"mujoco/__init__.py": b"x = 1\n", "mujoco/_render.so": b"\x00" * 100,
+             "mujoco/experimental/studio/big.wasm": b"w" * 1000,
+             "mujoco/_render_filament.so": b"f" * 500,
+             "mujoco/mjx/test_data/model.xml": b"<mujoco/>",
+             "mujoco/mjx/_src/io.py": b"def put_model(): pass\n"}
+    record = "".join(f"{name},sha256=abc,{len(data)}\n" for name, data in files.items())
+    with zipfile.ZipFile(wheel, "w") as z:
+        for name, data in files.items():
+            z.writestr(name, data)
+        z.writestr("mujoco-0.0.dist-info/RECORD", record + "mujoco-0.0.dist-info/RECORD,,\n")
+    assert bench_module("slim_wheels").main([str(wheel)]) == 0
+    with zipfile.ZipFile(wheel) as z:
+        names = set(z.namelist())
+        kept = {"mujoco/__init__.py", "mujoco/_render.so", "mujoco/mjx/_src/io.py"}
+        assert names == kept | {"mujoco-0.0.dist-info/RECORD"}
+        assert all(z.read(n) == files[n] for n in kept)
+        listed = {ln.split(",")[0] for ln in z.read("mujoco-0.0.dist-info/RECORD").decode().split()}
+        assert listed == kept | {"mujoco-0.0.dist-info/RECORD"}
+    assert bench_module("slim_wheels").main([str(tmp_path / "missing.whl")]) == 1

@@ -40,6 +40,24 @@ def test_gae_matches_numpy_reference_with_terminations_and_truncations():
     np.testing.assert_allclose(ret, ref_ret, rtol=1e-5, atol=1e-5)
 
 
+def test_gae_ignores_a_non_finite_bootstrap_where_the_episode_terminated():
+    # the env terminates an episode whose physics went non-finite, and the critic's value
+    # of that last state is NaN: it must not reach any advantage
+    rng = np.random.default_rng(1)
+    T, N = 9, 4
+    r, v, boot = rng.normal(size=(T, N)), rng.normal(size=(T, N)), rng.normal(size=(T, N))
+    term = np.zeros((T, N), bool)
+    term[3, 0] = term[8, 2] = True
+    boot[3, 0], boot[8, 2] = np.nan, np.inf
+    trunc = np.zeros((T, N), bool)
+    adv, ret = losses.compute_gae(jnp.asarray(r), jnp.asarray(v), jnp.asarray(boot),
+                                  jnp.asarray(term), jnp.asarray(trunc), 0.97, 0.95)
+    ref_adv, ref_ret = gae_reference(r, v, boot, term, trunc, 0.97, 0.95)
+    assert np.isfinite(np.asarray(adv)).all()
+    np.testing.assert_allclose(adv, ref_adv, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(ret, ref_ret, rtol=1e-5, atol=1e-5)
+
+
 def test_ppo_loss_equals_a_hand_computation_and_clipping_engages():
     old = jnp.log(jnp.array([0.5, 0.5, 0.5, 0.5]))
     new = jnp.log(jnp.array([0.5, 0.75, 0.25, 0.55]))  # ratios 1.0, 1.5, 0.5, 1.1

@@ -26,7 +26,9 @@ def compute_gae(rewards, values, bootstrap, terminated, truncated, gamma=0.97, l
     """Advantages and returns, arrays shaped (T, ...) with time first."""
     terminated = terminated.astype(rewards.dtype)
     done = jnp.maximum(terminated, truncated.astype(rewards.dtype))
-    deltas = rewards + gamma * (1.0 - terminated) * bootstrap - values
+    # where: a terminated transition may end in a non-finite state (the env terminates on
+    # it), whose value is NaN, and (1 - 1) * NaN would still be NaN
+    deltas = rewards + gamma * jnp.where(terminated > 0, 0.0, bootstrap) - values
 
     def backward(next_adv, x):
         delta, d = x
