@@ -88,6 +88,50 @@ def test_tracking_terms_are_maximal_at_the_reference_and_fall_with_offset(lib):
             assert all(a > b for a, b in zip(values, values[1:], strict=False)), (name, values)
 
 
+def _euler_quat(roll, pitch, yaw):
+    """w x y z of R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    axis = lambda a, i: np.array([np.cos(a / 2)] + [np.sin(a / 2) * (k == i) for k in range(3)])
+    def mul(a, b):
+        return np.asarray(rewards.quat.mul(jnp.asarray(a), jnp.asarray(b)))
+    return mul(axis(yaw, 2), mul(axis(pitch, 1), axis(roll, 0)))
+
+
+def _euler_roll_pitch(q):
+    """ZYX roll and pitch of w x y z (numpy; singular at pitch +-90 deg)."""
+    w, x, y, z = q
+    return np.array([np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
+                     np.arcsin(np.clip(2 * (w * y - z * x), -1, 1))])
+
+
+@pytest.mark.parametrize("pitch_deg", [0.0, 45.0, 85.0, 89.0, 91.0])
+def test_orientation_errors_measure_the_tilt_also_lying_down(lib, pitch_deg):
+    """A 3 deg tilt of the whole robot (about a horizontal world axis) is about 3 deg of
+    body_rot and roll_pitch error also at the pelvis pitch of a body lying on its front,
+    where ZYX Euler angles are singular; a turn about the vertical costs neither; standing,
+    roll_pitch is the Euler angles' |d roll| + |d pitch| to first order."""
+    ref = _ref_state(lib, 120)
+
+    def turned(q, s):  # the whole robot of state s turned by q about its pelvis
+        return s.replace(body_quat=jax.vmap(lambda b: rewards.quat.mul(q, b))(s.body_quat))
+
+    # the reference with its pelvis at (roll 0, pitch p, yaw 0.4)
+    pelvis = jnp.asarray(_euler_quat(0.0, np.radians(pitch_deg), 0.4))
+    reference = turned(rewards.quat.mul(pelvis, rewards.quat.conj(ref.body_quat[0])), ref)
+    tilt = np.radians(3.0)
+    for axis in ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.6, -0.8, 0.0)):
+        q = jnp.asarray([np.cos(tilt / 2), *(np.sin(tilt / 2) * np.asarray(axis))])
+        robot_s = turned(q, reference)
+        err = rewards.tracking_errors(robot_s, reference)
+        assert float(err["body_rot"]) == pytest.approx(tilt, rel=0.05), axis
+        assert 0.95 * tilt < float(err["roll_pitch"]) < 1.75 * tilt, axis
+        if pitch_deg == 0.0:
+            d = _euler_roll_pitch(np.asarray(robot_s.body_quat[0])) - _euler_roll_pitch(np.asarray(pelvis))
+            assert float(err["roll_pitch"]) == pytest.approx(np.abs(d).sum(), rel=0.05), axis
+    spun = turned(jnp.asarray([np.cos(0.5), 0.0, 0.0, np.sin(0.5)]), reference)  # 1 rad about z
+    err = rewards.tracking_errors(spun, reference)
+    assert float(err["body_rot"]) < 1e-5 and float(err["roll_pitch"]) < 1e-5
+
+
 def test_reward_scales_come_from_the_env_config(lib):
     """A term is exp(-s * error) with s from `env.reward_scales`: s = 0 makes it 1 whatever
     the error, doubling s squares it; the config reaches EnvParams."""

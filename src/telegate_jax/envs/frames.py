@@ -50,9 +50,3 @@ def pos_errors(robot_s: BodyState, ref_s: BodyState):
     """|p - p_ref| per body (30,), each relative to its pelvis in its pelvis frame."""
     return jnp.linalg.norm(body_pos_local(robot_s.body_pos, robot_s.body_quat)
                            - body_pos_local(ref_s.body_pos, ref_s.body_quat), axis=-1)
-
-
-def yaw(q):
-    """Heading angle (rad) of a w x y z quaternion."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))

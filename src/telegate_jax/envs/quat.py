@@ -39,12 +39,15 @@ def angle(q):
     return 2.0 * jnp.arctan2(jnp.linalg.norm(q[..., 1:], axis=-1), w)
 
 
-def roll_pitch(q):
-    """Roll and pitch (rad) of a unit quaternion, ZYX convention."""
-    w, x, y, z = jnp.moveaxis(q, -1, 0)
-    roll = jnp.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = jnp.arcsin(jnp.clip(2 * (w * y - z * x), -1.0, 1.0))
-    return jnp.stack([roll, pitch], -1)
+def twist_z(q):
+    """The twist of unit quaternions about world z (swing-twist split: q = swing twist,
+    the swing about a horizontal axis): (w, 0, 0, z) normalised. Of all turns about z,
+    conj(twist) q is the smallest rotation left; identity where q is a half turn about a
+    horizontal axis (w = z = 0), where every turn about z leaves the same."""
+    t = q * jnp.array([1.0, 0.0, 0.0, 1.0])
+    norm = jnp.linalg.norm(t, axis=-1, keepdims=True)
+    ident = jnp.broadcast_to(jnp.array([1.0, 0.0, 0.0, 0.0]), q.shape)
+    return jnp.where(norm > 1e-6, t / jnp.maximum(norm, 1e-6), ident)
 
 
 def from_yaw(yaw):

@@ -11,7 +11,11 @@ Frames. Body positions are compared relative to the pelvis in each side's own pe
 frame (as the termination rule and E_mpjpe are); body rotations in the world frame after
 turning the reference about z by the heading difference of the two pelvises (so pelvis
 roll and pitch errors count, a heading drift does not); body and root velocities in each
-side's pelvis frame; heights in the world frame.
+side's pelvis frame; heights in the world frame. The heading difference is the twist
+about world z of the pelvises' relative rotation (the turn about z that leaves the least
+rotation), and the roll-pitch term compares the pelvises' projected gravity: both equal
+their ZYX Euler forms to first order about upright, and unlike those stay defined for a
+robot lying on its front or back, where fall-and-get-up references spend their time.
 
 Normalising the sums. The paper writes every term as exp(-s * sum of errors). Taken
 literally over 17 upper-body links or 30 rotations, a typical 5 cm / 0.1 rad error per
@@ -29,7 +33,7 @@ the arguments then sit in about 0.1..2:
 | joint position | |dq| | sum | 0.1 | 0.3 |
 | joint velocity | |dqd| | mean | 1.0 | 0.5 |
 | root linear / angular velocity | |dv_i|, |dw_i| | sum | 1.0 / 0.1 | 0.3 / 0.1 |
-| roll-pitch | |d angle| | sum | 5 | 0.5 |
+| roll-pitch | |d projected gravity| | sum | 5 | 0.5 |
 | root height, foot height | |dz| | sum | 10 | 0.3 |
 
 Penalties: soft joint limits are the middle 90 % of each range; the velocity limit is the
@@ -108,13 +112,17 @@ PENALTY_TERMS = ("action_rate", "torque", "joint_pos_limit", "joint_vel_limit", 
 def tracking_errors(robot_s: BodyState, ref_s: BodyState) -> dict:
     """The error each tracking term penalises (the table above), by term."""
     pos_err = frames.pos_errors(robot_s, ref_s)
-    heading = quat.from_yaw(frames.yaw(robot_s.body_quat[0]) - frames.yaw(ref_s.body_quat[0]))
+    # the turn about z that best aligns the reference pelvis with the robot's: the twist of
+    # their difference (ZYX yaw is singular lying down and leaves part of a tilt as heading)
+    heading = quat.twist_z(quat.mul(robot_s.body_quat[0], quat.conj(ref_s.body_quat[0])))
     ref_rot = quat.mul(heading[None], ref_s.body_quat)
     rot_err = quat.angle(quat.mul(quat.conj(ref_rot), robot_s.body_quat))
     local = frames.pelvis_frame
     lin_err = local(robot_s, robot_s.body_lin_vel) - local(ref_s, ref_s.body_lin_vel)
     ang_err = local(robot_s, robot_s.body_ang_vel) - local(ref_s, ref_s.body_ang_vel)
-    rp_err = quat.roll_pitch(robot_s.body_quat[0]) - quat.roll_pitch(ref_s.body_quat[0])
+    # the pelvis's tilt as its projected gravity: to first order about upright the same
+    # |d roll| + |d pitch| as Euler angles, and defined lying down too (Euler roll is not)
+    rp_err = quat.projected_gravity(robot_s.body_quat[0]) - quat.projected_gravity(ref_s.body_quat[0])
     foot_h = robot_s.body_pos[FEET, 2] - ref_s.body_pos[FEET, 2]
     return {
         "upper_body_pos": pos_err[UPPER].mean(),
