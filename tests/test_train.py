@@ -362,7 +362,9 @@ def test_adaptive_kl_schedule_moves_the_learning_rate_by_the_policy_change():
     assert float(train.adapt_learning_rate(lr, 0.05, cfg)) == pytest.approx(1e-3 / 1.5)    # KL > 2 x 0.01
     assert float(train.adapt_learning_rate(lr, 0.001, cfg)) == pytest.approx(1.5e-3)       # KL < 0.005
     assert float(train.adapt_learning_rate(lr, 0.01, cfg)) == pytest.approx(1e-3)
-    assert float(train.adapt_learning_rate(lr, 0.0, cfg)) == pytest.approx(1e-3)           # first minibatch
+    # the update's first minibatch: its KL is rounding (not exactly 0 at TF32), no rise
+    assert float(train.adapt_learning_rate(lr, 1e-6, cfg, first=True)) == pytest.approx(1e-3)
+    assert float(train.adapt_learning_rate(lr, 0.05, cfg, first=True)) == pytest.approx(1e-3 / 1.5)
     assert float(train.adapt_learning_rate(jax.numpy.float32(1e-2), 1e-4, cfg)) == pytest.approx(1e-2)
 
 

@@ -90,13 +90,16 @@ def with_learning_rate(opt_state, lr):
             *opt_state[2:])
 
 
-def adapt_learning_rate(lr, kl, cfg):
+def adapt_learning_rate(lr, kl, cfg, first=False):
     """The adaptive-KL schedule (as rsl_rl's PPO): after each minibatch's forward pass,
     divide the rate by 1.5 when the KL between the rollout policy and the current one
-    exceeds 2 x `desired_kl`, multiply it by 1.5 when the KL is below half of it (and
-    positive: the first minibatch of an update has KL 0), within [lr_min, lr_max]."""
+    exceeds 2 x `desired_kl`, multiply it by 1.5 when the KL is below half of it, within
+    [lr_min, lr_max]. Not on an update's `first` minibatch, which meets the rollout's own
+    policy: its KL is 0 up to the forwards' rounding (TF32's is not exactly 0), which
+    says nothing of the rate."""
     target = cfg.get("desired_kl", 0.01)
-    lr = jnp.where(kl > 2.0 * target, lr / 1.5, jnp.where((kl < 0.5 * target) & (kl > 0.0), lr * 1.5, lr))
+    low = (kl < 0.5 * target) & jnp.logical_not(first)
+    lr = jnp.where(kl > 2.0 * target, lr / 1.5, jnp.where(low, lr * 1.5, lr))
     return jnp.clip(lr, cfg.get("lr_min", 1e-5), cfg.get("lr_max", 1e-2))
 
 
@@ -183,7 +186,8 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
         grads = jax.lax.pmean(grads, axis_name)
         if adaptive:
             kl = jax.lax.pmean(metrics["ppo/approx_kl"], axis_name)
-            opt_state = with_learning_rate(opt_state, adapt_learning_rate(learning_rate(opt_state), kl, cfg))
+            opt_state = with_learning_rate(opt_state, adapt_learning_rate(
+                learning_rate(opt_state), kl, cfg, first=batch["first"]))
         metrics["opt/learning_rate"] = learning_rate(opt_state)
         updates, opt_state = optimizer.update(grads, opt_state, train_p)
         params = {**frozen, **optax.apply_updates(train_p, updates)}
@@ -209,17 +213,20 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
         key, k_perm = jax.random.split(ts.key)
         k_perm = jax.random.fold_in(k_perm, jax.lax.axis_index(axis_name))
 
-        def epoch(carry, k):
+        def epoch(carry, xs):
+            k, i = xs
             perm = jax.random.permutation(k, n)
             mbs = jax.tree_util.tree_map(
                 lambda x: x[perm].reshape((M, n // M) + x.shape[1:]), flat)
             norms = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (M,) + x.shape),
                                            ts.normalizer)
-            return jax.lax.scan(sgd_step, carry, {"data": mbs, "norm": norms})
+            first = (i == 0) & (jnp.arange(M) == 0)  # the update's first minibatch
+            return jax.lax.scan(sgd_step, carry, {"data": mbs, "norm": norms, "first": first})
 
         with jax.named_scope("learn"):
             (params, opt_state), sgd_metrics = jax.lax.scan(
-                epoch, (ts.params, ts.opt_state), jax.random.split(k_perm, cfg.update_epochs))
+                epoch, (ts.params, ts.opt_state),
+                (jax.random.split(k_perm, cfg.update_epochs), jnp.arange(cfg.update_epochs)))
         normalizer = agent.update_normalizer(ts.normalizer, traj.obs, axis_name)
         ended = traj.terminated | traj.truncated
         cur = curriculum.update(ts.curriculum, traj.segment, ended, traj.terminated,
