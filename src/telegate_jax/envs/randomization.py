@@ -6,7 +6,9 @@ model). Multiplicative items scale the model's nominal values: contact friction
 x U(0.7, 1.5) and armature x U(1.0, 1.05) per joint; torso centre of mass
 + U(-0.1, 0.1) m per axis; torso mass + U(-1.5, 2.0) kg; initial joint positions
 + U(-0.02, 0.02) rad. Pushes: a horizontal velocity kick of U(0.1, 1.0) m/s in a
-uniformly random direction, every U(8, 15) s.
+uniformly random direction, every U(8, 15) s. The paper's text also names the PD gains
+among the randomised items, but its table gives them no range; they stay nominal here
+(`TrackingEnv.kp`, `kd`) rather than a range of our own invention.
 
 The per-env values live in the env state (`DomainParams`) and are written into the MJX
 model inside the vmapped step (`apply`), so one compiled step serves every env.
