@@ -233,10 +233,13 @@ def test_file_teleop_tracks_like_the_jax_env(policy_dir, tiny_expert_runs, clip,
     """Tolerance: per step the two differ by MJX (float32) vs MuJoCo (float64) numerics,
     the 37.5 Hz target filter (teleop only), backward vs central reference velocities
     and the start at rest vs at the reference velocity. The tiny policy cannot balance,
-    so both robots fall; the comparison covers the fall too. Measured: 0.4 mm on the mean
-    body error, 1.2 mm RMS per step and 3.7 cm at most on the pelvis height (it drops at
-    ~3 m/s: a few ms of timing); the same loop with the policy's actions zeroed differs
-    from the env by 10 mm, 15 mm and 23 cm. The bounds 3 mm, 5 mm and 8 cm separate them."""
+    so both robots fall. The body errors are compared while both pelvises are above
+    0.3 m: on the floor the limbs' contacts make small differences grow (measured: 0.9 mm
+    on the mean body error, 1.1 mm RMS and 2.1 mm at most over the first 60 steps, then
+    up to 10 mm apart lying down), while the same loop with the policy's actions zeroed
+    differs from the env by 38 mm, 42 mm and 62 mm over those steps. The bounds 3 mm and
+    5 mm separate them. The pelvis height is compared over the whole run: 1.7 cm at most
+    (it drops at ~3 m/s: a few ms of timing), 31 cm with zeroed actions; bound 8 cm."""
     policy = deploy.load_policy(policy_dir)
     t0 = time.perf_counter()
     tl = loop.TeleopLoop(policy, source.FileSource.from_file(clip_file), loop.LoopConfig(live_every=0))
@@ -249,8 +252,11 @@ def test_file_teleop_tracks_like_the_jax_env(policy_dir, tiny_expert_runs, clip,
     err_t, z_t = np.array(tl.log["error"]), np.array(tl.log["root_height"])
     err_j, z_j = jax_rollout(load_run(tiny_expert_runs["walk_run"]), clip, steps)
     assert report["tracking"]["body_pos_mm"]["mean"] == pytest.approx(err_t.mean() * 1e3)
-    assert abs(err_t.mean() - err_j.mean()) < 3e-3, (err_t.mean(), err_j.mean())
-    assert np.sqrt(np.mean((err_t - err_j) ** 2)) < 5e-3
+    standing = np.flatnonzero((z_t < 0.3) | (z_j < 0.3))
+    w = int(standing[0]) if standing.size else steps
+    assert w >= 40, w                       # enough of the run before the robots lie down
+    assert abs(err_t[:w].mean() - err_j[:w].mean()) < 3e-3, (err_t[:w].mean(), err_j[:w].mean())
+    assert np.sqrt(np.mean((err_t[:w] - err_j[:w]) ** 2)) < 5e-3
     assert np.abs(z_t - z_j).max() < 0.08   # the same motion of the pelvis (here: a fall)
 
 
