@@ -13,8 +13,10 @@ One control step (50 Hz): q_target = q_ref(t) + alpha * a (clamped to the joint
 limits); `substeps` physics steps with the PD law tau = clip(kp (q_target - q) - kd qd)
 computed in JAX; the reference advances to t+1; rewards, failure and truncation are
 evaluated against frame t+1; observations are those of t+1. The robot's body poses come
-from MJX's last forward pass, one substep (2 ms) before the end of the control step;
-joint and root states are exact.
+from MJX's last forward pass, one substep (2 ms in the default profile, 5 ms in the fast)
+before the end of the control step, the same lag on every step; joint and root states,
+and so the actor's observations, are exact. (Replaying the shipped expert with fresh
+kinematics lowers its body error by ~1 mm on runs and ~0.1 mm on walks.)
 
 Auto-reset. Every step also builds a fresh initial state (curriculum-sampled segment,
 reference pose + noise, new randomisation) with `mjx.kinematics` only, and keeps it
