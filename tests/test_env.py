@@ -398,6 +398,22 @@ def test_100_random_steps_no_nan_resets_happen_metrics_finite(env, lib, jitted):
     assert (np.asarray(s.frame) >= start).all() and (np.asarray(s.frame) <= np.asarray(s.segment_end)).all()
 
 
+def test_a_physics_blow_up_terminates_with_the_termination_penalty(env, lib, jitted):
+    """An env whose physics goes non-finite fails like a fall: terminated, and its reward is
+    the termination penalty (dt x weight), not 0, which would reward blowing up the physics."""
+    reset, step = jitted
+    params = env.default_params(lib)
+    dlib = lib.to_device()
+    s = reset(params, dlib, jax.random.PRNGKey(3))
+    s = s.replace(data=s.data.replace(qvel=s.data.qvel.at[0].set(jnp.nan)))
+    s = step(params, dlib, s, jnp.zeros((NUM_ENVS, 29)))
+    penalty = env.dt * rewards.RewardWeights().termination
+    assert bool(s.terminated[0]) and float(s.metrics["term/nan"][0]) == 1.0
+    assert float(s.reward[0]) == pytest.approx(penalty, rel=1e-6)
+    assert np.isfinite(np.asarray(s.reward)).all() and np.isfinite(np.asarray(s.data.qpos)).all()
+    assert (np.asarray(s.metrics["term/nan"])[1:] == 0).all()
+
+
 def test_standing_still_on_the_reference_gives_high_tracking_reward(env, lib, jitted):
     """Zero residual on a slow clip, noise and randomisation off: the episode survives a while
     and the tracking part of the reward is a large share of its maximum."""

@@ -81,6 +81,41 @@ def test_oracle_picks_the_labelled_expert(gate_setup, obs):
     np.testing.assert_array_equal(agent.choice(params, norm, obs), expected)
 
 
+@pytest.mark.parametrize("mode", ["top1", "top2", "oracle"])
+def test_sample_on_a_batch_gives_each_env_the_log_prob_evaluate_gives(gate_setup, obs, mode):
+    """`sample` takes any leading batch shape (the Agent interface): one log-prob per env,
+    the one `evaluate` gives the same choice and action (the PPO ratio's numerator)."""
+    agent, params = _agent(gate_setup[0], mode, obs)
+    norm = agent.init_normalizer(obs)
+    action, extras, logp = agent.sample(params, norm, obs, jax.random.PRNGKey(5))
+    n = obs.proprio.shape[0]
+    assert action.shape == (n, 29) and logp.shape == (n,)
+    again, _, _, _ = agent.evaluate(params, norm, obs, extras, action)
+    np.testing.assert_allclose(logp, again, atol=1e-5)
+
+
+def test_experts_of_one_gate_must_share_physics_and_action_scale(gate_setup, tiny_expert_runs,
+                                                                 tmp_path):
+    import json
+    import shutil
+
+    first, second = (tiny_expert_runs[g] for g in GROUPS)
+    odd = tmp_path / "odd_alpha"
+    shutil.copytree(second, odd)
+    cfg_file = odd / "config.json"
+    data = json.loads(cfg_file.read_text())
+    data["env"]["alpha"] = 0.5
+    cfg_file.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match=r"env\.alpha = 0\.5.*odd_alpha|odd_alpha.*env\.alpha = 0\.5"):
+        gate.load_experts([first, odd])
+    # the gate's env takes the experts' residual scale and profile
+    cfg = _tiny(gate.gate_config(), experts=f"{first},{second}")
+    cfg.env.alpha = 0.7
+    told = []
+    gate.resolve_config(cfg, note=told.append)
+    assert cfg.env.alpha == 1.0 and any("env.alpha" in line for line in told)
+
+
 def test_top2_weights_sum_to_one_over_two_experts():
     agent = gate.GateAgent(4, None, mode="top2")
     logits = jax.random.normal(jax.random.PRNGKey(0), (64, 4))

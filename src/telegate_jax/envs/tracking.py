@@ -366,7 +366,9 @@ class TrackingEnv:
             prev_joint_vel=state.prev_joint_vel, dt=self.dt, foot_contact=foot_contact,
             self_contacts=self._self_contacts(data), terminated=terminated)
         reward, weighted = rewards.combine(params.reward_weights, tracking, penalties, self.dt)
-        reward = jnp.where(jnp.isfinite(reward), reward, 0.0)
+        # a blown-up physics state is a failure like any other: it keeps the termination
+        # penalty (0 there would make blowing up the physics the cheapest way to fail)
+        reward = jnp.where(jnp.isfinite(reward), reward, self.dt * weighted["termination"])
         obs = self._observe(params, library, frame, data, target, foot_contact, state.domain, k_obs)
 
         done = terminated | truncated

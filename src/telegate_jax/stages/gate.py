@@ -55,6 +55,20 @@ def stack_trees(trees):
     return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)
 
 
+# what the K experts must share: one ExpertAgent (built from the first run's config) runs
+# them all, and the gate's env steps them with one physics step and one residual scale
+SHARED_EXPERT_FIELDS = {"use_vae": True, "vae_dtype": "float32", "env.profile": "default",
+                        "env.alpha": 1.0}
+
+
+def _field(cfg, dotted, default):
+    for part in dotted.split("."):
+        if part not in cfg:
+            return default
+        cfg = cfg[part]
+    return cfg
+
+
 def load_experts(dirs):
     """(stacked frozen tree, expert config of the first run, group index per expert)."""
     loaded = []
@@ -62,8 +76,11 @@ def load_experts(dirs):
         cfg = run_files.load_config(d)
         if cfg.get("stage", "expert") != "expert":
             raise ValueError(f"{d}: a {cfg.stage!r} run, not an expert")
-        if loaded and cfg.use_vae != loaded[0][0].use_vae:
-            raise ValueError(f"{d}: use_vae differs from {dirs[0]}; experts must share one architecture")
+        for name, default in SHARED_EXPERT_FIELDS.items():
+            mine, first = (_field(c, name, default) for c in (cfg, loaded[0][0] if loaded else cfg))
+            if mine != first:
+                raise ValueError(f"{d}: {name} = {mine!r}, but {dirs[0]} has {first!r}; the experts "
+                                 f"of one gate must share {', '.join(SHARED_EXPERT_FIELDS)}")
         _, params, normalizer = run_files.load_trees(d)
         loaded.append((cfg, params, normalizer))
     frozen = stack_trees([
@@ -89,7 +106,7 @@ class Top1:
     def sample(self, agent, params, norm, obs, actions, key):
         logits = agent.logits(params, norm, obs)
         choice = jax.random.categorical(key, logits).astype(jnp.int32)
-        logp = jax.nn.log_softmax(logits)[choice]
+        logp = jnp.take_along_axis(jax.nn.log_softmax(logits), choice[..., None], -1)[..., 0]
         return agent.select(choice, actions), {"choice": choice}, logp
 
     def evaluate(self, agent, params, norm, obs, extras, action):
@@ -152,7 +169,7 @@ class Oracle:
 
     def sample(self, agent, params, norm, obs, actions, key):
         choice = self.choice(agent, params, norm, obs)
-        return agent.select(choice, actions), {"choice": choice}, jnp.zeros(())
+        return agent.select(choice, actions), {"choice": choice}, jnp.zeros(choice.shape)
 
     def evaluate(self, agent, params, norm, obs, extras, action):
         zero = jnp.zeros(obs.proprio.shape[:-1])
@@ -281,24 +298,26 @@ def gate_config(mode="top1", name="gate"):
     c.experts = ""                   # comma-separated expert run folders, in gate-output order
     c.expert_groups = ""             # filled from the experts at training start (for loading)
     c.expert_use_vae = True          # likewise: the experts' architecture
-    c.num_updates = 229              # ~150 M env steps at 32768 envs x 20 (paper)
+    c.num_updates = 229              # the paper's ~150 M env steps at its 32768 envs x 20
     c.use_vae = False                # the gate itself has no prior; experts keep theirs
     return c
 
 
 def resolve_config(cfg, note=None):
     """Fill `expert_groups` from the expert runs (called once, before training), and run
-    the gate on the experts' physics profile: a policy is only valid at the physics step
-    it was trained at. `note`: a callable told when the profile changes."""
+    the gate on the experts' physics profile and residual scale: a policy is only valid at
+    the physics step and action scale it was trained at. `note`: a callable told when the
+    gate's config changes."""
     _, ecfg, groups = load_experts(expert_dirs(cfg))
     cfg.expert_groups = ",".join(robot.EXPERT_GROUPS[g] for g in groups)
     cfg.expert_use_vae = bool(ecfg.use_vae)
-    profile = ecfg.env.get("profile", "default")
-    if cfg.env.profile != profile:
-        if note is not None:
-            note(f"note: the experts were trained with physics profile {profile!r}; the gate uses it "
-                 f"too (not {cfg.env.profile!r})")
-        cfg.env.profile = profile
+    for field in ("profile", "alpha"):
+        theirs = _field(ecfg, "env." + field, SHARED_EXPERT_FIELDS["env." + field])
+        if cfg.env[field] != theirs:
+            if note is not None:
+                note(f"note: the experts were trained with env.{field} = {theirs!r}; the gate uses "
+                     f"it too (not {cfg.env[field]!r})")
+            cfg.env[field] = theirs
     return cfg
 
 
