@@ -21,8 +21,12 @@ Normalising the sums. The paper writes every term as exp(-s * sum of errors). Ta
 literally over 17 upper-body links or 30 rotations, a typical 5 cm / 0.1 rad error per
 link drives exp() to ~1e-4, where the term has no gradient left. So terms whose sum runs
 over many elements use the mean over those elements (`mean` below), keeping the paper's
-scale s per element; the others keep the plain sum. With typical mid-training errors
-the arguments then sit in about 0.1..2:
+scale s per element; the others keep the plain sum. The position means run over every
+link of each half (`robot.LOWER_BODY`, `robot.UPPER_BODY`), bodies fixed in the pelvis
+frame included (the pelvis and both hip-pitch links of the 13 lower-body bodies; the
+waist links, within 5 mm, of the 17 upper-body ones), so the scale on the bodies that
+move is about 0.8 s. With typical mid-training errors the arguments then sit in about
+0.1..2:
 
 | term | error per element | reduction | s | typical s*err |
 | upper / lower body position | |dx| (m) | mean | 10 | 0.5 |
