@@ -94,6 +94,14 @@ def test_sample_on_a_batch_gives_each_env_the_log_prob_evaluate_gives(gate_setup
     np.testing.assert_allclose(logp, again, atol=1e-5)
 
 
+def test_top2_exploration_starts_at_the_configured_std(gate_setup, obs):
+    cfg = gate_setup[0].copy_and_resolve_references()
+    assert cfg.init_std == 0.1                      # the gate's own default, not the expert's 0.3
+    cfg.init_std = 0.25
+    _, params = _agent(cfg, "top2", obs)
+    np.testing.assert_allclose(np.exp(params["log_std"]), np.full(29, 0.25), rtol=1e-6)
+
+
 def test_experts_of_one_gate_must_share_physics_and_action_scale(gate_setup, tiny_expert_runs,
                                                                  tmp_path):
     import json

@@ -300,6 +300,9 @@ def gate_config(mode="top1", name="gate"):
     c.expert_use_vae = True          # likewise: the experts' architecture
     c.num_updates = 229              # the paper's ~150 M env steps at its 32768 envs x 20
     c.use_vae = False                # the gate itself has no prior; experts keep theirs
+    # top2 only: the initial std of its Gaussian around the fused action. Small, because
+    # the fused action of trained experts is already a good action.
+    c.init_std = 0.1
     return c
 
 
@@ -335,4 +338,4 @@ def make_agent(cfg: ml_collections.ConfigDict, *, load=True) -> GateAgent:
         expert = expert_lib.ExpertAgent(use_vae=bool(cfg.expert_use_vae))
     loader = (lambda: load_experts(dirs)[0]) if load else None
     return GateAgent(len(dirs), expert, mode=cfg.get("gate_mode", "top1"), expert_groups=groups,
-                     load_frozen=loader)
+                     load_frozen=loader, init_std=cfg.get("init_std", 0.1))
