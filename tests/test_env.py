@@ -343,6 +343,27 @@ def test_start_frames_first_uniform_and_adaptive(lib):
     assert ((off // 50) == 2).all() and len(np.unique(off)) > 10
 
 
+def test_adaptive_start_frames_are_independent_of_the_randomised_physics(lib):
+    """Where an episode starts and the floor friction it gets come from independent keys
+    (a shared key once started episodes at a segment's opening almost only on
+    high-friction floors: correlation -0.35 here)."""
+    cfg = default_config()
+    cfg.start_frame = "adaptive"
+    env = TrackingEnv(cfg)
+    params = env.default_params(lib)
+    dlib = lib.to_device()
+
+    def start_and_friction(key):
+        _, _, seg, frame, _, domain, _ = env._initial(params, dlib, key)
+        room = jnp.maximum(dlib.seg_length[seg] - cfg.start_min_remaining, 1)
+        return (frame - dlib.seg_start[seg]) / room, domain.friction
+
+    where, friction = map(np.asarray, jax.jit(jax.vmap(start_and_friction))(
+        jax.random.split(jax.random.PRNGKey(11), 2048)))
+    assert np.ptp(where) > 0.5 and np.ptp(friction) > 0.5      # both really vary
+    assert abs(np.corrcoef(where, friction)[0, 1]) < 0.08      # 2048 envs: noise ~0.022
+
+
 # ------------------------------------------------------------------ rollouts
 
 def test_pushes_come_at_the_sampled_intervals(env, lib, jitted):

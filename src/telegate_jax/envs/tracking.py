@@ -262,13 +262,15 @@ class TrackingEnv:
     def _initial(self, params: EnvParams, library: MotionLibrary, key, segment=None):
         """A fresh episode: (data, obs, segment, frame, segment_end, domain, push_timer).
         `segment` None: sampled by the curriculum."""
-        k_seg, k_dom, k_q, k_push, k_obs = jax.random.split(key, 5)
+        # a key of its own for the start frame: fold_in(key, 1) equals split(key, n)[1]
+        # (k_dom) under threefry's partitionable mode, which tied the start to the friction
+        k_seg, k_dom, k_q, k_push, k_obs, k_start = jax.random.split(key, 6)
         seg = (curriculum.sample(k_seg, params.segment_log_weights) if segment is None
                else jnp.asarray(segment, jnp.int32))
         seg_end = library.seg_start[seg] + library.seg_length[seg] - 1
         frame = library.seg_start[seg]
         if segment is None:
-            frame = frame + self.start_offset(params, library, seg, jax.random.fold_in(key, 1))
+            frame = frame + self.start_offset(params, library, seg, k_start)
         domain = randomization.sample(k_dom, params.ranges, params.randomize_scale)
         q_ref = library.joint_pos[frame]
         q = q_ref + randomization.initial_joint_offset(k_q, params.ranges, params.randomize_scale)
