@@ -1,6 +1,7 @@
 """Training: exact resume, data parallelism, learning, the CLI."""
 
 import csv
+import json
 import os
 import re
 import subprocess
@@ -108,7 +109,24 @@ def test_two_devices_give_the_same_update_as_one():
     print(proc.stdout.strip().splitlines()[-1])
 
 
-def test_train_cli_smoke_run(tmp_path):
+def _evaluation_finds_the_training_motions(run_dir, motions, capsys):
+    """The run's config names its --motions (absolute), so evaluate without --motions
+    uses them while they exist, and says so when they do not."""
+    from telegate_jax.evaluate import cli as eval_cli
+    from telegate_jax.stages.runs import load_run
+
+    cfg = json.loads((run_dir / "config.json").read_text())
+    assert cfg["motions"] == str(motions.resolve())
+    lib, label = eval_cli._library([load_run(run_dir)], None, None)
+    assert lib.num_clips == 1 and str(motions.resolve()) in label and "training motions" in label
+    motions.rename(motions.with_suffix(".moved"))
+    capsys.readouterr()
+    lib, label = eval_cli._library([load_run(run_dir)], None, None)
+    assert label.startswith("synthetic") and lib.num_clips > 1
+    assert "training motions are not here" in capsys.readouterr().err
+
+
+def test_train_cli_smoke_run(tmp_path, capsys):
     out = tmp_path / "cli"
     motions = tmp_path / "clip.npz"
     from telegate_jax.motion import formats
@@ -137,6 +155,7 @@ def test_train_cli_smoke_run(tmp_path):
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     assert [r["eval/sr"] != "nan" for r in rows] == [True, True]
     assert (out / "metrics.csv").is_file() and any((out / "tb").iterdir())
+    _evaluation_finds_the_training_motions(out, motions, capsys)
     bad = subprocess.run(cmd[:5] + ["--motions=/nonexistent.csv", f"--run_dir={tmp_path / 'x'}"],
                          capture_output=True, text=True, timeout=600)
     assert bad.returncode == 2 and "nonexistent.csv: file: not found" in bad.stderr

@@ -83,7 +83,7 @@ def main(argv):
     from telegate_jax.envs.tracking import TrackingEnv
     from telegate_jax.evaluate.in_training import TrainingEvaluator
     from telegate_jax.motion.formats import MotionFormatError
-    from telegate_jax.motion.library import config_library
+    from telegate_jax.motion.library import config_library, config_motion_paths, record_motions
     from telegate_jax.ppo import checkpoint, runner
     from telegate_jax.stages import gate, runs
 
@@ -96,6 +96,9 @@ def main(argv):
         cfg = resolve_recipe(cfg, flags.FLAGS["config"])
         lib = config_library(cfg, _MOTIONS.value, _FPS.value, category=_CATEGORY.value,
                              warn=lambda line: print(line, file=sys.stderr))
+        if _MOTIONS.value or cfg.motions:   # config.json names them: evaluate finds them
+            record_motions(cfg, _MOTIONS.value or config_motion_paths(cfg),
+                           _FPS.value or cfg.motions_fps, _CATEGORY.value or cfg.motions_category)
         print(f"motions: {lib.num_clips} clips, {lib.num_segments} segments, "
               f"{lib.num_frames / lib.fps / 60:.1f} min; recipe {cfg.get('recipe', '-')}, "
               f"{cfg.num_envs} envs x {cfg.unroll_length} steps, profile {cfg.env.profile} "

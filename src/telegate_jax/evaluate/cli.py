@@ -21,7 +21,7 @@ from telegate_jax.evaluate.rollout import (
 )
 from telegate_jax.motion import library as lib_mod
 from telegate_jax.motion.formats import MotionFormatError
-from telegate_jax.motion.library import config_library
+from telegate_jax.motion.library import config_library, config_motion_paths
 from telegate_jax.stages.runs import load_run
 
 
@@ -87,6 +87,19 @@ def _library(runs, motions, fps, category=None):
         groups |= set(g)
     cfg = runs[0].cfg.copy_and_resolve_references()
     cfg.groups = ",".join(sorted(groups, key=robot.EXPERT_GROUPS.index))
+    # the motions the runs trained on, when they all name the same ones and these are here
+    recorded = {str(r.cfg.get("motions", "")) for r in runs}
+    paths = config_motion_paths(cfg)
+    if len(recorded) == 1 and paths and all(Path(p).exists() for p in paths):
+        try:
+            lib = config_library(cfg)
+        except (MotionFormatError, ValueError, OSError) as exc:
+            raise EvaluationError(str(exc)) from None
+        return lib, f"the runs' training motions ({' '.join(paths)}; groups {cfg.groups or 'all'})"
+    if any(recorded):
+        print("note: " + ("the runs trained on different motions" if len(recorded) > 1 else
+                          f"the run's training motions are not here ({' '.join(paths)})")
+              + "; evaluating on the synthetic library (--motions names others)", file=sys.stderr)
     cfg.motions = ""
     lib = config_library(cfg)
     return lib, (f"synthetic ({cfg.synth_minutes:g} min, seed {cfg.synth_seed}, generator "

@@ -373,9 +373,26 @@ def config_library(cfg, motions=None, fps=None, warn=None, category=None) -> Mot
     return lib
 
 
+def config_motion_paths(cfg) -> list[str]:
+    """The motion files or folders a config names (`motions`, os.pathsep-separated)."""
+    return [p for p in str(cfg.get("motions", "")).split(os.pathsep) if p]
+
+
+def record_motions(cfg, motions, fps=None, category=None):
+    """Write the motions a run trains on into its config (in place), as absolute paths."""
+    cfg.motions = os.pathsep.join(str(Path(m).resolve()) for m in motions)
+    cfg.motions_fps = float(fps or 0.0)
+    cfg.motions_category = category or ""
+    return cfg
+
+
 def _config_groups(cfg, motions, fps, warn, category=None):
     groups = [g for g in cfg.groups.split(",") if g]
-    paths = motions or ([cfg.motions] if cfg.motions else None)
+    if not motions and cfg.motions:      # the config's own motions, with its fps and category
+        motions = config_motion_paths(cfg)
+        fps = fps or cfg.get("motions_fps", 0.0) or None
+        category = category or cfg.get("motions_category", "") or None
+    paths = motions
     if not paths:
         return default_library(minutes=cfg.synth_minutes, seed=cfg.synth_seed, groups=groups,
                                version=cfg.get("synth_version", 1))

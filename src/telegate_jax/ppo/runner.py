@@ -220,7 +220,8 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
     (run_dir / "config.json").write_text(cfg.to_json_best_effort(indent=2))
     shape_cfg = cfg.copy_and_resolve_references()
     for field in ("num_updates", "checkpoint_every", "keep_checkpoints", "tensorboard", "name",
-                  "eval_every", "eval_seeds", "eval_segments_per_category", "max_wall_minutes"):
+                  "eval_every", "eval_seeds", "eval_segments_per_category", "max_wall_minutes",
+                  "motions", "motions_fps", "motions_category"):
         if field in shape_cfg:
             shape_cfg[field] = None  # host-side settings: no effect on the compiled update
     key = (id(env), id(agent), tuple(d.id for d in mesh.devices.flat),

@@ -192,7 +192,11 @@ def expert_config(groups=("walk_run",), name="expert", recipe=recipes.DEFAULT):
     c.max_wall_minutes = 0.0             # > 0: stop (and checkpoint) after this much training
     c.keep_checkpoints = 3
     c.tensorboard = True
-    c.motions = ""                       # empty: the synthetic library
+    # empty: the synthetic library. The training CLI records its --motions here (absolute
+    # paths, os.pathsep between them), with --fps and --category, so evaluate finds them
+    c.motions = ""
+    c.motions_fps = 0.0                  # 0: the files give their frame rate
+    c.motions_category = ""              # empty: the files give their category
     c.synth_minutes = 6.0
     c.synth_seed = 0
     c.synth_version = 1                  # the generator's (motion.synth.library.VERSIONS)
