@@ -1,4 +1,7 @@
-"""Transformer VAE motion prior: the last 5 reference frames -> a latent guess of the future.
+"""Transformer VAE motion prior: 5 past reference frames -> a latent guess of the future.
+
+The 5 frames are the paper's sparse history m_{t-20}, m_{t-10}, m_{t-5}, m_{t-1}, m_t
+(`motion.library.HISTORY_OFFSETS`, clamped at the clip's start).
 
 Encoder E_phi (paper Table "VAE"): each history frame m (70) is projected to d_model 256,
 a learned [CLS] token is prepended, learned position embeddings are added, 3 pre-LN
@@ -28,6 +31,9 @@ import jax
 import jax.numpy as jnp
 
 LATENT_DIM = 32
+# log sigma is clipped to keep exp() finite early in training, and starts at -1 (sigma
+# 0.37: the latent's noise starts small, so it perturbs the actor little); the paper
+# specifies neither
 LOG_SIGMA_MIN, LOG_SIGMA_MAX = -5.0, 2.0
 
 
