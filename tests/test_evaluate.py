@@ -458,3 +458,19 @@ def test_limit_segments_spreads_over_categories():
     np.testing.assert_array_equal(evaluate.limit_segments(lib, None), np.arange(lib.num_segments))
     firsts = evaluate.first_segment_per_category(lib, picked[1:])     # the VAE plot's clips
     assert list(firsts) == ["walk", "jump"] and firsts["walk"] == picked[1]
+
+
+def test_a_segment_longer_than_the_training_time_limit_is_evaluated_to_its_end():
+    """Success means surviving the whole segment: the evaluation env's time limit covers
+    the library's longest segment, so truncation does not end it early as a success."""
+    from telegate_jax.evaluate.rollout import eval_env, num_steps_for
+    from telegate_jax.stages import expert
+
+    long_lib = library.build_library([train_helpers.sway_clip(14.0)], segment_seconds=12.0)
+    assert int(long_lib.seg_length.max()) == 601
+    cfg = expert.expert_config()
+    assert cfg.env.max_episode_steps == 500                        # the training episodes' limit
+    env = eval_env(cfg, None, long_lib)
+    assert env.max_episode_steps == 600 and num_steps_for(long_lib, env.max_episode_steps) == 600
+    short_lib = library.build_library([train_helpers.sway_clip(3.0)])
+    assert eval_env(cfg, None, short_lib).max_episode_steps == 500  # shorter segments: unchanged

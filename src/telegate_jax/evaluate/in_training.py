@@ -58,7 +58,7 @@ class TrainingEvaluator:
         self.segments = limit_segments(library, per_cat)
         self.seg_ids, self.seeds = protocol_envs(self.segments, self.settings.seeds)
         self.library, self.agent = library, agent
-        self.env = eval_env(cfg, compiled)
+        self.env = eval_env(cfg, compiled, library)
         self.dlib = library.to_device()
         self.env_params = eval_params(self.env, library, self.settings)
         self.num_steps = num_steps_for(library, self.env.max_episode_steps)

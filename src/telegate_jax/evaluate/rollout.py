@@ -152,7 +152,8 @@ def env_keys(seeds, segments):
 
 
 def num_steps_for(library, max_episode_steps: int) -> int:
-    """Control steps that cover every segment: its length - 1, capped by the time limit."""
+    """Control steps that cover every segment: its length - 1, capped by the time limit
+    (`eval_env` with the library sets one that covers them)."""
     return int(max(1, min(int(np.max(library.seg_length)) - 1, max_episode_steps)))
 
 
@@ -178,12 +179,16 @@ class Settings:
         return self
 
 
-def eval_env(run_cfg, cache: dict | None = None):
+def eval_env(run_cfg, cache: dict | None = None, library=None):
     """A TrackingEnv with the run's env config (profile and all) but no auto-reset, in the
     whole scene's contacts whatever the run trained with (env.contacts), so a success is
-    judged in the full physics, as teleop runs it."""
+    judged in the full physics, as teleop runs it. With `library`, its time limit covers
+    the longest segment: a success means surviving the whole segment, not the training
+    episodes' time limit."""
     cfg = run_cfg.env.copy_and_resolve_references()
     cfg.auto_reset = False
+    if library is not None:
+        cfg.max_episode_steps = max(int(cfg.max_episode_steps), int(np.max(library.seg_length)) - 1)
     if "contacts" in cfg:  # configs older than the setting have the whole scene already
         cfg.contacts = "whole"
     key = ("evaluate.env", json.dumps(cfg.to_dict(), sort_keys=True, default=str))
@@ -305,7 +310,7 @@ def evaluate_run(run, library, settings: Settings, *, compiled: dict | None = No
     "meta"}. `segments`: the segment indices to run (default all)."""
     settings.validate()
     compiled = {} if compiled is None else compiled
-    env = eval_env(run.cfg, compiled)
+    env = eval_env(run.cfg, compiled, library)
     agent = run.agent
     num_steps = num_steps_for(library, env.max_episode_steps)
     fn = compile_rollout(env, agent, num_steps, compiled)
