@@ -323,3 +323,17 @@ def test_profile_update_attributes_device_time_to_phases_and_parts(tmp_path):
     assert sum(g["s_per_update"] for g in r["groups"]) == pytest.approx(r["kernel_s_per_update"])
     with pytest.raises(FileNotFoundError, match="no .*trace"):
         prof.load_trace(str(tmp_path / "empty"))
+
+
+def test_the_divergence_check_finds_a_non_finite_value_in_any_float_leaf():
+    from telegate_jax.ppo import runner
+    params = {"actor": {"w": np.ones((3, 4), np.float32), "b": np.zeros(4, np.float32)},
+              "vae": {"w": np.ones((2, 2), np.float32)}, "count": np.array(7, np.int32)}
+    assert runner._finite(params)
+    for leaf, value in [("actor/w", np.nan), ("actor/b", np.inf), ("vae/w", -np.inf)]:
+        bad = jax.tree_util.tree_map(np.copy, params)
+        group, name = leaf.split("/")
+        bad[group][name].flat[-1] = value
+        assert not runner._finite(bad), leaf
+    # integer leaves are not checked (they cannot hold a NaN)
+    assert runner._finite({**params, "count": np.array(-1, np.int32)})

@@ -35,8 +35,10 @@ class CurriculumState:
 
 
 def init(num_segments: int, num_bins: int = 1) -> CurriculumState:
-    z = jnp.zeros((num_segments,), jnp.float32)
-    return CurriculumState(z, z, z, jnp.zeros((num_segments, num_bins), jnp.float32))
+    # host zeros: an eager jnp.zeros compiles a program per shape at setup
+    zeros = lambda *shape: jnp.asarray(np.zeros(shape, np.float32))  # noqa: E731
+    return CurriculumState(zeros(num_segments), zeros(num_segments), zeros(num_segments),
+                           zeros(num_segments, num_bins))
 
 
 def bin_frames(fps: float, bin_seconds: float) -> int:

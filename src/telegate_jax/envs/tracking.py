@@ -208,10 +208,16 @@ class TrackingEnv:
         w = RewardWeights(**{k: float(v) for k, v in c.reward_weights.items()})
         scales = RewardScales(**{k: float(v) for k, v in c.get("reward_scales", {}).items()})
         cur = self.init_curriculum(library)
-        log_w = curriculum.log_weights(cur, jnp.asarray(library.seg_seconds, jnp.float32),
-                                       c.curriculum_gamma, c.curriculum_beta)
+
+        def initial_weights(cur, seg_seconds):
+            # one program: eagerly, each op of these formulas compiled on its own
+            return (curriculum.log_weights(cur, seg_seconds, c.curriculum_gamma, c.curriculum_beta),
+                    self.start_log_weights(cur, library))
+
+        log_w, start_log_w = jax.jit(initial_weights)(
+            cur, jnp.asarray(library.seg_seconds, jnp.float32))
         f = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-        return EnvParams(segment_log_weights=log_w, start_log_weights=self.start_log_weights(cur, library),
+        return EnvParams(segment_log_weights=log_w, start_log_weights=start_log_w,
                          reward_weights=w, reward_scales=scales,
                          noise=NoiseScales(),
                          ranges=RandomizationRanges(), noise_scale=f(c.noise_scale),

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 CLIP = 10.0
@@ -26,7 +27,9 @@ class RunningStats:
 
 
 def init(dim: int) -> RunningStats:
-    return RunningStats(jnp.zeros(()), jnp.zeros((dim,)), jnp.zeros((dim,)))
+    # host zeros: an eager jnp.zeros compiles a program per shape at setup
+    zeros = lambda *shape: jnp.asarray(np.zeros(shape, np.float32))  # noqa: E731
+    return RunningStats(zeros(), zeros(dim), zeros(dim))
 
 
 def batch_moments(x, axis_name=None):

@@ -48,11 +48,19 @@ def init_state(env, agent, cfg, env_params, library, mesh, compiled=None) -> tra
     compiled = {} if compiled is None else compiled
     reset_key = ("reset", id(env), id(agent), n)
     if reset_key not in compiled:
-        compiled[reset_key] = (jax.jit(lambda p, L, k: env.reset_batch(p, L, k, n)),
-                               jax.jit(agent.update_normalizer))
-    reset, update_normalizer = compiled[reset_key]
-    env_state = reset(env_params, library, k_env)
-    obs0 = jax.tree_util.tree_map(lambda x: x[:1], env_state.obs)
+        def reset(p, L, k):
+            state = env.reset_batch(p, L, k, n)
+            return state, jax.tree_util.tree_map(lambda x: x[:1], state.obs)
+
+        def first_normalizer(obs):
+            # seed the statistics with every env's first observation: a fresh normaliser
+            # (std ~0) would blow the first update's inputs up to the clip value
+            return agent.update_normalizer(agent.init_normalizer(obs), obs)
+
+        # whole programs: eagerly, each op compiles on its own at every setup
+        compiled[reset_key] = (jax.jit(reset), jax.jit(first_normalizer))
+    reset, first_normalizer = compiled[reset_key]
+    env_state, obs0 = reset(env_params, library, k_env)
     # eagerly, flax's init compiles each of the networks' ops on its own (~250 small
     # compiles, ~20 s on a CPU, none kept by the persistent cache); under jit it is one
     # program that the cache keeps (the optimiser's init likewise). Agents with frozen
@@ -60,9 +68,7 @@ def init_state(env, agent, cfg, env_params, library, mesh, compiled=None) -> tra
     init_params = agent.init if agent.frozen_keys else jax.jit(agent.init)
     params = init_params(k_agent, obs0)
     optimizer = train.make_optimizer(cfg)
-    # seed the statistics with every env's first observation: a fresh normaliser (std ~0)
-    # would blow the first update's inputs up to the clip value
-    normalizer = update_normalizer(agent.init_normalizer(obs0), env_state.obs)
+    normalizer = first_normalizer(env_state.obs)
     ts = train.TrainState(
         params=params, opt_state=jax.jit(optimizer.init)(train.trainable(agent, params)),
         normalizer=normalizer, curriculum=env.init_curriculum(library), env_state=env_state,
@@ -70,10 +76,16 @@ def init_state(env, agent, cfg, env_params, library, mesh, compiled=None) -> tra
     return train.shard_state(ts, mesh)
 
 
-def _finite(tree) -> bool:
+@jax.jit
+def _all_finite(tree):
+    # one program per tree structure: eagerly, every leaf's check compiled apart
     leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)
               if jnp.issubdtype(x.dtype, jnp.floating)]
-    return bool(jnp.all(jnp.stack(leaves)))
+    return jnp.all(jnp.stack(leaves))
+
+
+def _finite(tree) -> bool:
+    return bool(_all_finite(tree))
 
 
 def truncate_metrics(path: Path, last_update: int) -> dict | None:
