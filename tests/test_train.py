@@ -6,6 +6,7 @@ import os
 import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import jax
@@ -40,7 +41,14 @@ def _leaves(ts):
 
 def test_resume_continues_exactly(setup, compiled, tmp_path):
     cfg, env, agent, lib = setup
-    _, straight = runner.run(cfg, env, agent, lib, tmp_path / "straight", quiet=True, compiled=compiled)
+    t0 = time.monotonic()
+    first, straight = runner.run(cfg, env, agent, lib, tmp_path / "straight", quiet=True,
+                                 compiled=compiled)
+    elapsed = time.monotonic() - t0
+    # the setup's phases (the ready line's split) are disjoint parts of the call's time
+    assert {"env_s", "reset_s", "init_s"} <= set(first["setup_s"])
+    assert min(first["setup_s"].values()) >= 0
+    assert sum(first["setup_s"].values()) + first["wall_s"] <= elapsed
     half = cfg.copy_and_resolve_references()
     half.num_updates = 2
     runner.run(half, env, agent, lib, tmp_path / "resumed", quiet=True, compiled=compiled)

@@ -105,6 +105,7 @@ def main(argv):
               f"({time.time() - STARTED_AT:.0f} s after start)", file=sys.stderr)
         if cfg.get("experts", ""):  # gate, top-2, oracle, DAgger: frozen expert runs
             gate.resolve_config(cfg, note=lambda line: print(line, file=sys.stderr))
+        t0 = time.monotonic()
         env = TrackingEnv(cfg.env)
         agent = runs.make_agent(cfg)
         compiled = {}
@@ -112,7 +113,7 @@ def main(argv):
                      if cfg.get("eval_every", 0) else None)
         summary, _ = runner.run(cfg, env, agent, lib, run_dir, resume=_RESUME.value,
                                 init_from=_INIT_FROM.value, compiled=compiled, evaluator=evaluator,
-                                started_at=STARTED_AT)
+                                started_at=STARTED_AT, setup_s={"build_s": time.monotonic() - t0})
     except (ValueError, FileExistsError, FileNotFoundError, MotionFormatError, runner.TrainingDiverged,
             checkpoint.PortableCheckpointError, checkpoint.CheckpointError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -36,7 +36,13 @@ EVAL_KEYS = ("eval/sr", "eval/mpjpe_mm", "eval/mpjpe_all_mm", "eval/mpjae", "eva
              "time/eval_s")
 
 
-def init_state(env, agent, cfg, env_params, library, mesh, compiled=None) -> train.TrainState:
+def init_state(env, agent, cfg, env_params, library, mesh, compiled=None,
+               timings=None) -> train.TrainState:
+    """The first TrainState: envs reset, parameters, optimiser, normaliser and curriculum
+    initialised. `timings`, a dict, gets the seconds of the reset (`reset_s`) and of the
+    inits (`init_s`), each compile included."""
+    timings = {} if timings is None else timings
+    t0 = time.monotonic()
     key = jax.random.PRNGKey(cfg.seed)
     k_env, k_pol, k_agent, k_train = jax.random.split(key, 4)
     n = cfg.num_envs
@@ -60,7 +66,9 @@ def init_state(env, agent, cfg, env_params, library, mesh, compiled=None) -> tra
         # whole programs: eagerly, each op compiles on its own at every setup
         compiled[reset_key] = (jax.jit(reset), jax.jit(first_normalizer))
     reset, first_normalizer = compiled[reset_key]
-    env_state, obs0 = reset(env_params, library, k_env)
+    env_state, obs0 = jax.block_until_ready(reset(env_params, library, k_env))
+    timings["reset_s"] = time.monotonic() - t0
+    t0 = time.monotonic()
     # eagerly, flax's init compiles each of the networks' ops on its own (~250 small
     # compiles, ~20 s on a CPU, none kept by the persistent cache); under jit it is one
     # program that the cache keeps (the optimiser's init likewise). Agents with frozen
@@ -73,7 +81,9 @@ def init_state(env, agent, cfg, env_params, library, mesh, compiled=None) -> tra
         params=params, opt_state=jax.jit(optimizer.init)(train.trainable(agent, params)),
         normalizer=normalizer, curriculum=env.init_curriculum(library), env_state=env_state,
         policy_keys=jax.random.split(k_pol, n), key=k_train, update=jnp.zeros((), jnp.int32))
-    return train.shard_state(ts, mesh)
+    ts = jax.block_until_ready(train.shard_state(ts, mesh))
+    timings["init_s"] = time.monotonic() - t0
+    return ts
 
 
 @jax.jit
@@ -191,7 +201,8 @@ def _check_fresh(run_dir: Path, checkpointer):
 
 
 def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh=None, quiet=False,
-        compiled: dict | None = None, evaluator=None, started_at: float | None = None):
+        compiled: dict | None = None, evaluator=None, started_at: float | None = None,
+        setup_s: dict | None = None):
     """Train for `cfg.num_updates` updates (counting any resumed ones).
 
     resume: continue the run folder's latest checkpoint exactly (metrics.csv rows past it
@@ -200,7 +211,9 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
     `(params, normalizer) -> metrics` (`evaluate.in_training.TrainingEvaluator`) run every
     `cfg.eval_every` updates and after the last one. started_at: `time.time()` of the
     process start, for the `time/wall_min` column (minutes since the process started,
-    added to a resumed or continued run's earlier minutes).
+    added to a resumed or continued run's earlier minutes). setup_s: seconds of the
+    caller's own setup phases (name_s: seconds), put before this function's in the ready
+    line and the summary's `setup_s`.
 
     Returns (summary dict, final TrainState). `compiled`, a dict the caller keeps, lets
     several runs with the same env, agent, config and mesh share one compiled update."""
@@ -210,9 +223,14 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
     if resume and init_from:
         raise ValueError("pass --resume or --init_from, not both")
     mesh = mesh or train.make_mesh()
+    # where a fresh machine's minutes before the first update go (the ready line says)
+    setup = dict(setup_s or {})
+    t0 = time.monotonic()
     env_params = env.default_params(library)
-    dlib = library.to_device()
-    ts = init_state(env, agent, cfg, env_params, dlib, mesh, compiled)
+    dlib = jax.block_until_ready(library.to_device())
+    setup["env_s"] = time.monotonic() - t0
+    ts = init_state(env, agent, cfg, env_params, dlib, mesh, compiled, timings=setup)
+    t0 = time.monotonic()
     checkpointer = ckpt.Checkpointer(run_dir, cfg.get("keep_checkpoints", 3))
     steps_per_update = cfg.num_envs * cfg.unroll_length
     wall_offset_min = 0.0
@@ -230,6 +248,7 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
             if ckpt.copy_portable_history(init_from, run_dir / "metrics.csv"):
                 truncate_metrics(run_dir / "metrics.csv", int(ts.update))
     (run_dir / "config.json").write_text(cfg.to_json_best_effort(indent=2))
+    setup["checkpoint_s"] = time.monotonic() - t0   # the checkpointer, and a resume's restore
     shape_cfg = cfg.copy_and_resolve_references()
     for field in ("num_updates", "checkpoint_every", "keep_checkpoints", "tensorboard", "name",
                   "eval_every", "eval_seeds", "eval_segments_per_category", "max_wall_minutes",
@@ -247,17 +266,22 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
     eval_every = int(cfg.get("eval_every", 0)) if evaluator is not None else 0
     if int(ts.update) >= cfg.num_updates:
         eval_every = 0          # nothing to train, so nothing to evaluate
-    if eval_every:
-        evaluator.start(ts.params, ts.normalizer)
     start_update = int(ts.update)
+    t0 = time.monotonic()
     logger = Logger(run_dir, cfg.get("tensorboard", True),
                     purge_step=start_update * steps_per_update + 1 if start_update else None)
+    setup["logger_s"] = time.monotonic() - t0
+    if eval_every:  # its compile runs in a thread (its tracing holds the GIL meanwhile)
+        t0 = time.monotonic()
+        evaluator.start(ts.params, ts.normalizer)
+        setup["eval_start_s"] = time.monotonic() - t0
     stop = {"flag": False}
     previous = signal.signal(signal.SIGINT, lambda *_: stop.__setitem__("flag", True))
     if not quiet:
         # the first update compiles the whole training step, a minute or more of silence
-        sys.stderr.write(f"envs reset and parameters ready ({time.time() - started_at:.0f} s after start); "
-                         f"compiling the training update (its first run)...\n")
+        parts = ", ".join(f"{name[:-2].replace('_', ' ')} {sec:.0f} s" for name, sec in setup.items())
+        sys.stderr.write(f"envs reset and parameters ready ({time.time() - started_at:.0f} s after "
+                         f"start; {parts}); compiling the training update (its first run)...\n")
         sys.stderr.flush()
     progress = console.ProgressLine(sys.stderr)
     t_start = time.monotonic()
@@ -338,6 +362,7 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
     summary = {"updates": int(ts.update), "peak_device_bytes": peak,
                "env_steps": int(ts.update) * steps_per_update,
                "interrupted": stop["flag"], "first_update_s": compile_s,
+               "setup_s": setup,
                "wall_s": time.monotonic() - t_start, "wall_min": wall_min(), "eval_s": eval_s,
                "run_dir": str(run_dir),
                "checkpoint": str(checkpointer.directory / str(int(ts.update))),
