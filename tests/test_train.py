@@ -69,6 +69,24 @@ def _truncate_largest(step_dir):
     return f
 
 
+def test_the_update_compiled_ahead_beside_the_setup_trains_the_same_bits(setup, compiled, tmp_path):
+    """--config.compile_ahead: the update compiles in a thread for the state's abstract
+    shapes while the setup runs; 2 updates, a resume, 2 more equal 4 updates of the
+    lazily compiled update bit for bit."""
+    cfg, env, agent, lib = setup
+    _, lazy = runner.run(cfg, env, agent, lib, tmp_path / "lazy", quiet=True, compiled=compiled)
+    ahead = cfg.copy_and_resolve_references()
+    ahead.compile_ahead = True
+    half = ahead.copy_and_resolve_references()
+    half.num_updates = 2
+    first, _ = runner.run(half, env, agent, lib, tmp_path / "ahead", quiet=True)
+    assert "ahead_s" in first["setup_s"]   # the thread's path, not the lazy one
+    _, resumed = runner.run(ahead, env, agent, lib, tmp_path / "ahead", resume=True, quiet=True)
+    assert int(resumed.update) == cfg.num_updates
+    for a, b in zip(_leaves(lazy), _leaves(resumed), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_a_damaged_latest_checkpoint_falls_back_to_the_newest_intact_one(setup, compiled, tmp_path):
     """Updates 1 and 2 checkpointed, the latest truncated: the resume names it in one line,
     continues from checkpoint 1 and logs updates 2.. again (metrics.csv keeps one row each)."""

@@ -9,11 +9,13 @@ the last good checkpoint stays intact.
 
 from __future__ import annotations
 
+import atexit
 import csv
 import json
 import math
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -37,11 +39,14 @@ EVAL_KEYS = ("eval/sr", "eval/mpjpe_mm", "eval/mpjpe_all_mm", "eval/mpjae", "eva
 
 
 def init_state(env, agent, cfg, env_params, library, mesh, compiled=None,
-               timings=None) -> train.TrainState:
+               timings=None, abstract=False) -> train.TrainState:
     """The first TrainState: envs reset, parameters, optimiser, normaliser and curriculum
     initialised. `timings`, a dict, gets the seconds of the reset (`reset_s`) and of the
-    inits (`init_s`), each compile included."""
+    inits (`init_s`), each compile included. abstract: the same state's shapes, dtypes
+    and shardings only (`jax.ShapeDtypeStruct`s; traced, nothing compiled or run), what
+    the update can be compiled for before the state exists."""
     timings = {} if timings is None else timings
+    call = (lambda f, *a: jax.eval_shape(f, *a)) if abstract else (lambda f, *a: f(*a))
     t0 = time.monotonic()
     key = jax.random.PRNGKey(cfg.seed)
     k_env, k_pol, k_agent, k_train = jax.random.split(key, 4)
@@ -66,7 +71,7 @@ def init_state(env, agent, cfg, env_params, library, mesh, compiled=None,
         # whole programs: eagerly, each op compiles on its own at every setup
         compiled[reset_key] = (jax.jit(reset), jax.jit(first_normalizer))
     reset, first_normalizer = compiled[reset_key]
-    env_state, obs0 = jax.block_until_ready(reset(env_params, library, k_env))
+    env_state, obs0 = jax.block_until_ready(call(reset, env_params, library, k_env))
     timings["reset_s"] = time.monotonic() - t0
     t0 = time.monotonic()
     # eagerly, flax's init compiles each of the networks' ops on its own (~250 small
@@ -74,16 +79,65 @@ def init_state(env, agent, cfg, env_params, library, mesh, compiled=None,
     # program that the cache keeps (the optimiser's init likewise). Agents with frozen
     # parts read them from files in init, which jit would bake in as constants: eager.
     init_params = agent.init if agent.frozen_keys else jax.jit(agent.init)
-    params = init_params(k_agent, obs0)
+    params = call(init_params, k_agent, obs0)
     optimizer = train.make_optimizer(cfg)
-    normalizer = first_normalizer(env_state.obs)
+    normalizer = call(first_normalizer, env_state.obs)
     ts = train.TrainState(
-        params=params, opt_state=jax.jit(optimizer.init)(train.trainable(agent, params)),
+        params=params, opt_state=call(jax.jit(optimizer.init), train.trainable(agent, params)),
         normalizer=normalizer, curriculum=env.init_curriculum(library), env_state=env_state,
         policy_keys=jax.random.split(k_pol, n), key=k_train, update=jnp.zeros((), jnp.int32))
+    if abstract:
+        return train.abstract_state(ts, mesh)
     ts = jax.block_until_ready(train.shard_state(ts, mesh))
     timings["init_s"] = time.monotonic() - t0
     return ts
+
+
+def _update_key(cfg, env, agent, mesh) -> tuple:
+    """What the compiled update depends on: env, agent, devices and the config less its
+    host-side settings (runs that differ only there share one compiled update)."""
+    shape_cfg = cfg.copy_and_resolve_references()
+    for field in ("num_updates", "checkpoint_every", "keep_checkpoints", "tensorboard", "name",
+                  "eval_every", "eval_seeds", "eval_segments_per_category", "max_wall_minutes",
+                  "motions", "motions_fps", "motions_category", "compile_ahead"):
+        if field in shape_cfg:
+            shape_cfg[field] = None  # host-side settings: no effect on the compiled update
+    return (id(env), id(agent), tuple(d.id for d in mesh.devices.flat),
+            shape_cfg.to_json_best_effort(sort_keys=True))
+
+
+class AheadCompile:
+    """The training update lowered and compiled in a background thread for the state's
+    shapes (`init_state(..., abstract=True)`); calling it waits for that executable and
+    runs it (an error in the thread is raised there)."""
+
+    def __init__(self, update_fn, ts_shapes, env_params, library):
+        self._executable = None
+        self._error = None
+
+        def build():
+            try:
+                self._executable = update_fn.lower(ts_shapes, env_params, library).compile()
+            except Exception as exc:  # noqa: BLE001 - re-raised by the first call
+                self._error = exc
+
+        self._thread = threading.Thread(target=build, name="update-compile", daemon=True)
+        self._thread.start()
+        # whatever path the run leaves by (an error in the setup included), join first
+        atexit.register(self.wait, False)
+
+    def wait(self, raise_error=True):
+        """Join the thread (also what a run must do before it ends: a thread left inside
+        XLA's compiler when the interpreter exits aborts the process)."""
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        if raise_error and self._error is not None:
+            raise self._error
+
+    def __call__(self, ts, env_params, library):
+        self.wait()
+        return self._executable(ts, env_params, library)
 
 
 @jax.jit
@@ -229,6 +283,17 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
     env_params = env.default_params(library)
     dlib = jax.block_until_ready(library.to_device())
     setup["env_s"] = time.monotonic() - t0
+    key = _update_key(cfg, env, agent, mesh)
+    update_fn = compiled.get(key) if compiled is not None else None
+    ahead = None
+    if update_fn is None and cfg.get("compile_ahead", False):
+        # the update compiles in a thread for the state's shapes while the setup below
+        # compiles and runs the reset and the inits (XLA's compiler releases the GIL)
+        t0 = time.monotonic()
+        ts_shapes = init_state(env, agent, cfg, env_params, dlib, mesh, compiled, abstract=True)
+        update_fn = train.compile_update(env, agent, cfg, train.make_optimizer(cfg), mesh, ts_shapes)
+        ahead = AheadCompile(update_fn, ts_shapes, env_params, dlib)
+        setup["ahead_s"] = time.monotonic() - t0
     ts = init_state(env, agent, cfg, env_params, dlib, mesh, compiled, timings=setup)
     t0 = time.monotonic()
     checkpointer = ckpt.Checkpointer(run_dir, cfg.get("keep_checkpoints", 3))
@@ -249,20 +314,12 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
                 truncate_metrics(run_dir / "metrics.csv", int(ts.update))
     (run_dir / "config.json").write_text(cfg.to_json_best_effort(indent=2))
     setup["checkpoint_s"] = time.monotonic() - t0   # the checkpointer, and a resume's restore
-    shape_cfg = cfg.copy_and_resolve_references()
-    for field in ("num_updates", "checkpoint_every", "keep_checkpoints", "tensorboard", "name",
-                  "eval_every", "eval_seeds", "eval_segments_per_category", "max_wall_minutes",
-                  "motions", "motions_fps", "motions_category"):
-        if field in shape_cfg:
-            shape_cfg[field] = None  # host-side settings: no effect on the compiled update
-    key = (id(env), id(agent), tuple(d.id for d in mesh.devices.flat),
-           shape_cfg.to_json_best_effort(sort_keys=True))
-    if compiled is not None and key in compiled:
-        update_fn = compiled[key]
-    else:
+    if ahead is not None:
+        update_fn = ahead   # waits for the thread's executable at the first update
+    elif update_fn is None:
         update_fn = train.compile_update(env, agent, cfg, train.make_optimizer(cfg), mesh, ts)
-        if compiled is not None:
-            compiled[key] = update_fn
+    if compiled is not None:
+        compiled[key] = update_fn
     eval_every = int(cfg.get("eval_every", 0)) if evaluator is not None else 0
     if int(ts.update) >= cfg.num_updates:
         eval_every = 0          # nothing to train, so nothing to evaluate
@@ -350,6 +407,8 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
             save(int(ts.update))
     finally:
         signal.signal(signal.SIGINT, previous)
+        if ahead is not None:
+            ahead.wait(raise_error=False)
         if eval_every:
             evaluator.close()
         logger.close()

@@ -289,6 +289,16 @@ def shard_state(ts: TrainState, mesh: Mesh) -> TrainState:
         specs, ts, is_leaf=lambda x: isinstance(x, P))
 
 
+def abstract_state(ts: TrainState, mesh: Mesh) -> TrainState:
+    """`shard_state`'s result as `jax.ShapeDtypeStruct`s (shape, dtype, sharding): what
+    the update lowers for before the state exists."""
+    specs = state_specs(ts)
+    return jax.tree_util.tree_map(
+        lambda spec, sub: jax.tree_util.tree_map(
+            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=NamedSharding(mesh, spec)), sub),
+        specs, ts, is_leaf=lambda x: isinstance(x, P))
+
+
 def compile_update(env, agent, cfg, optimizer, mesh: Mesh, ts_example: TrainState):
     update = make_update(env, agent, cfg, optimizer)
     specs = state_specs(ts_example)

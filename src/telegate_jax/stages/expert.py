@@ -190,6 +190,7 @@ def expert_config(groups=("walk_run",), name="expert", recipe=recipes.DEFAULT):
     c.init_std = 0.3
     c.checkpoint_every = 50
     c.max_wall_minutes = 0.0             # > 0: stop (and checkpoint) after this much training
+    c.compile_ahead = False              # compile the update in a thread beside the setup's compiles
     c.keep_checkpoints = 3
     c.tensorboard = True
     # empty: the synthetic library. The training CLI records its --motions here (absolute
