@@ -19,8 +19,9 @@ evenly spaced, as the CLI's `--limit`). Metrics, one value per evaluation:
 | eval/sr/CAT, eval/mpjpe_mm/CAT | the same for each motion category CAT the segments hold (e.g. walk, run) |
 
 The first call's compile would stall training: `start` compiles the rollout ahead of
-time in a background thread while the training update compiles (compile only: running a
-second program beside the update's collectives can stall XLA:CPU), and the evaluations
+time in a background thread (the runner starts it once the first update is done, so it
+overlaps the next updates, not the first one's compile; compile only: running a second
+program beside the update's collectives can stall XLA:CPU), and the evaluations
 call that executable; the first one waits for the compile if it is not done.
 """
 

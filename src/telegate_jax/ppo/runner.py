@@ -328,10 +328,6 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
     logger = Logger(run_dir, cfg.get("tensorboard", True),
                     purge_step=start_update * steps_per_update + 1 if start_update else None)
     setup["logger_s"] = time.monotonic() - t0
-    if eval_every:  # its compile runs in a thread (its tracing holds the GIL meanwhile)
-        t0 = time.monotonic()
-        evaluator.start(ts.params, ts.normalizer)
-        setup["eval_start_s"] = time.monotonic() - t0
     stop = {"flag": False}
     previous = signal.signal(signal.SIGINT, lambda *_: stop.__setitem__("flag", True))
     if not quiet:
@@ -375,6 +371,11 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
             dt = time.monotonic() - t0
             if compile_s is None:
                 compile_s = dt
+                if eval_every:
+                    # the evaluation compiles in a thread from here on, while the GPU runs
+                    # the next updates; started before, its tracing (which holds the GIL)
+                    # and its compile would compete with the first update's own
+                    evaluator.start(ts.params, ts.normalizer)
             u = int(ts.update)
             metrics = {"update": u, "env_steps": u * steps_per_update,
                        "time/update_s": dt, "time/steps_per_s": steps_per_update / dt,
