@@ -7,4 +7,9 @@ from telegate_jax.stages.expert import expert_config
 
 
 def get_config():
-    return expert_config(groups=("dance_fight",), name="dance_fight")
+    c = expert_config(groups=("dance_fight",), name="dance_fight")
+    # the in-training evaluation of G1 Moves' 178 segments takes ~5 s on an H200 whatever
+    # the batch (500 sequential steps); every 25 updates of 1.7 s that was 12.7 % of the
+    # training time, every 50 it is ~6 %
+    c.eval_every = 50
+    return c

@@ -40,6 +40,10 @@ def main():
     # differently vectorised batches to ~2e-4 rad in four steps, which says nothing about
     # the data-parallel plumbing checked here
     cfg.env.profile = "default"
+    # the whole reconstruction loss in float32: a quarter of each device's shard is another
+    # (equally unbiased) subsample than a quarter of the whole minibatch, and bfloat16
+    # rounding would hide the plumbing's exactness too
+    cfg.vae_recon_fraction, cfg.vae_dtype = 1.0, "float32"
     env, agent, lib = TrackingEnv(cfg.env), expert.make_agent(cfg), train_helpers.tiny_library()
     one, m1 = one_update(train.make_mesh(jax.devices()[:1]), cfg, env, agent, lib)
     two, m2 = one_update(train.make_mesh(jax.devices()), cfg, env, agent, lib)

@@ -103,7 +103,7 @@ def test_bfloat16_vae_is_the_float32_vae_within_bfloat16_rounding():
     assert g16.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(g16)))
     assert rel(g32, g16) < 5e-2
     cfg = expert.expert_config()
-    assert cfg.vae_dtype == "float32"
+    assert cfg.vae_dtype == "bfloat16" and expert.expert_config(recipe="paper").vae_dtype == "float32"
     cfg.vae_dtype = "bfloat16"
     assert expert.make_agent(cfg).vae.decoder.dtype == "bfloat16"
     cfg.vae_dtype = "float16"
@@ -190,7 +190,7 @@ def test_reconstruction_loss_on_a_fraction_is_that_subsample_of_the_full_loss():
 
     assert flops(quarter) < 0.85 * flops(full)
     cfg = expert.expert_config()
-    assert cfg.vae_recon_fraction == 1.0
+    assert cfg.vae_recon_fraction == 0.25 and expert.expert_config(recipe="paper").vae_recon_fraction == 1.0
     cfg.vae_recon_fraction = 0.25
     assert expert.make_agent(cfg).recon_fraction == 0.25
     for bad in (0.0, 1.5):

@@ -71,6 +71,32 @@ def test_expert_export_matches_jax_to_1e5(expert_export, tiny_expert_runs):
     np.testing.assert_allclose(got_mu, mu, atol=2e-5, rtol=0)
 
 
+def test_a_bfloat16_vae_run_exports_its_vae_in_float32(expert_export, tiny_expert_runs):
+    """The fast recipe trains the VAE with bfloat16 activations (float32 parameters); the
+    export, like every numpy runtime, computes in float32. Same parameters under a
+    bfloat16-VAE agent: the export is the float32 agent to 1e-5, and the bfloat16 agent's
+    actions and latent stay within bfloat16's rounding of it."""
+    from telegate_jax.stages import expert
+
+    run = load_run(tiny_expert_runs["walk_run"])
+    assert run.cfg.vae_dtype == "float32"
+    cfg = run.cfg.copy_and_resolve_references()
+    cfg.vae_dtype = "bfloat16"
+    bf16 = expert.make_agent(cfg)
+    policy = deploy.load_policy(expert_export)
+    o, m, h = random_obs(run.normalizer, seed=3)
+    obs = as_obs(o, m, h)
+    got = np.stack([policy.act(o[i], m[i], h[i])[0] for i in range(N_OBS)])
+    want32 = np.asarray(jax.jit(run.agent.deterministic)(run.params, run.normalizer, obs))
+    want16 = np.asarray(jax.jit(bf16.deterministic)(run.params, run.normalizer, obs))
+    np.testing.assert_allclose(got, want32, atol=1e-5, rtol=0)
+    gap = np.abs(got - want16).max()
+    assert 0 < gap < 0.05 * np.abs(want32).max(), gap
+    mu16 = np.asarray(jax.jit(bf16.latent)(run.params, run.normalizer, obs))
+    mu32 = np.asarray(jax.jit(run.agent.latent)(run.params, run.normalizer, obs))
+    assert np.abs(mu16 - mu32).max() < 0.05 * np.abs(mu32).max() + 1e-3
+
+
 def test_export_json_holds_what_the_runtime_needs(expert_export, tiny_expert_runs):
     meta = json.loads((expert_export / "policy.json").read_text())
     assert meta["format"] == deploy.FORMAT and meta["format_version"] == deploy.FORMAT_VERSION

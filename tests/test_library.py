@@ -177,3 +177,20 @@ def test_a_runs_synth_version_picks_the_generator(monkeypatch):
     del cfg["synth_version"]
     library.config_library(cfg)
     assert asked == [2, 1]
+
+
+def test_lower_legs_contacts_are_refused_for_motions_with_fall_clips(lib):
+    """The fast recipe trains in the lower legs' floor contacts; a library holding
+    fall_getup clips (which lie on the floor) needs the whole scene: a clear error naming
+    the fix, and no error for the whole scene or a library without such clips."""
+    from telegate_jax.stages import expert
+
+    cfg = expert.expert_config(groups=("walk_run", "dance_fight", "jump"))
+    assert cfg.env.contacts == "lower_legs"
+    expert.check_contacts(cfg, lib)                      # walk, jump, dance: fine
+    falls = library.build_library([_clip("walk_a", 3.0, "walk"), _clip("fall_d", 4.0, "fall_recovery")])
+    with pytest.raises(ValueError, match="fall_getup clips.*--config.env.contacts=whole"):
+        expert.check_contacts(cfg, falls)
+    cfg.env.contacts = "whole"
+    expert.check_contacts(cfg, falls)
+    assert expert.expert_config(groups=robot.EXPERT_GROUPS).env.contacts == "whole"

@@ -74,9 +74,11 @@ def test_the_update_compiled_ahead_beside_the_setup_trains_the_same_bits(setup, 
     shapes while the setup runs; 2 updates, a resume, 2 more equal 4 updates of the
     lazily compiled update bit for bit."""
     cfg, env, agent, lib = setup
-    _, lazy = runner.run(cfg, env, agent, lib, tmp_path / "lazy", quiet=True, compiled=compiled)
+    lazy_cfg = cfg.copy_and_resolve_references()
+    lazy_cfg.compile_ahead = False
+    _, lazy = runner.run(lazy_cfg, env, agent, lib, tmp_path / "lazy", quiet=True, compiled=compiled)
     ahead = cfg.copy_and_resolve_references()
-    ahead.compile_ahead = True
+    assert ahead.compile_ahead   # the default
     half = ahead.copy_and_resolve_references()
     half.num_updates = 2
     first, _ = runner.run(half, env, agent, lib, tmp_path / "ahead", quiet=True)
@@ -246,7 +248,8 @@ def test_net_precision_reaches_the_update_s_network_dots_but_not_the_physics(mon
     lib = train_helpers.tiny_library()
 
     def dots(precision):
-        cfg = train_helpers.tiny_config(net_precision=precision)
+        # a float32 VAE: the bfloat16 one's own dots take bfloat16 inputs whatever the algorithm
+        cfg = train_helpers.tiny_config(net_precision=precision, vae_dtype="float32")
         env, agent = TrackingEnv(cfg.env), expert.make_agent(cfg)
         mesh = train.make_mesh(jax.devices()[:1])
         params, dlib = env.default_params(lib), lib.to_device()
@@ -416,8 +419,18 @@ def test_recipe_switch_moves_only_the_fields_left_at_the_recipe(monkeypatch):
     assert cfg.lr_schedule == "constant" and cfg.env.profile == "default" and cfg.env.start_frame == "first"
     assert base.env.solver_ls_iterations == 6 and cfg.env.solver_ls_iterations == 0   # the scene's 8
     assert cfg.update_epochs == 1                 # tiny_config's own value stays
+    assert (base.vae_dtype, base.vae_recon_fraction, base.env.contacts) == ("bfloat16", 0.25, "lower_legs")
+    assert (cfg.vae_dtype, cfg.vae_recon_fraction, cfg.env.contacts) == ("float32", 1.0, "whole")
     paper = expert.expert_config(recipe="paper")
     assert (paper.num_envs, paper.num_minibatches, paper.learning_rate) == (32768, 32, 3e-4)
+    # the fall and get-up motions lie on the floor: the whole scene, whatever the recipe,
+    # and a switch to the paper's keeps it (the config set it)
+    floor = expert.expert_config(groups=("fall_getup",))
+    assert floor.env.contacts == "whole" and floor.vae_dtype == "bfloat16"
+    moved = floor.copy_and_resolve_references()
+    moved.recipe = "paper"
+    recipes.switch(moved, floor, overridden={"recipe"})
+    assert moved.env.contacts == "whole" and moved.vae_dtype == "float32"
     with pytest.raises(ValueError, match="recipe 'fastest'"):
         expert.expert_config(recipe="fastest")
 

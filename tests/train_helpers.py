@@ -113,7 +113,9 @@ def train_tiny_experts(root, compiled, num_updates=2):
     lib = two_group_library()
     runs = {}
     for i, group in enumerate(EXPERT_GROUPS):
-        cfg = tiny_config(name=group, groups=group, seed=i, num_updates=num_updates)
+        # a float32 VAE, the precision exports run at, so that the export tests can hold
+        # numpy to the JAX agent at 1e-5 (test_export checks a bfloat16 run's export apart)
+        cfg = tiny_config(name=group, groups=group, seed=i, num_updates=num_updates, vae_dtype="float32")
         env = compiled.setdefault("env", TrackingEnv(cfg.env))
         agent = compiled.setdefault("agent", expert.make_agent(cfg))
         runner.run(cfg, env, agent, lib.select_groups([group]), root / group, quiet=True,

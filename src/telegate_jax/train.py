@@ -85,7 +85,7 @@ def main(argv):
     from telegate_jax.motion.formats import MotionFormatError
     from telegate_jax.motion.library import config_library, config_motion_paths, record_motions
     from telegate_jax.ppo import checkpoint, runner
-    from telegate_jax.stages import gate, runs
+    from telegate_jax.stages import expert, gate, runs
 
     cfg = _CONFIG.value
     if cfg is None:
@@ -96,6 +96,7 @@ def main(argv):
         cfg = resolve_recipe(cfg, flags.FLAGS["config"])
         lib = config_library(cfg, _MOTIONS.value, _FPS.value, category=_CATEGORY.value,
                              warn=lambda line: print(line, file=sys.stderr))
+        expert.check_contacts(cfg, lib)
         if _MOTIONS.value or cfg.motions:   # config.json names them: evaluate finds them
             record_motions(cfg, _MOTIONS.value or config_motion_paths(cfg),
                            _FPS.value or cfg.motions_fps, _CATEGORY.value or cfg.motions_category)

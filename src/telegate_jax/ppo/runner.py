@@ -289,9 +289,10 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
     key = _update_key(cfg, env, agent, mesh)
     update_fn = compiled.get(key) if compiled is not None else None
     ahead = None
-    if update_fn is None and cfg.get("compile_ahead", False):
+    if update_fn is None and cfg.get("compile_ahead", False) and not agent.frozen_keys:
         # the update compiles in a thread for the state's shapes while the setup below
-        # compiles and runs the reset and the inits (XLA's compiler releases the GIL)
+        # compiles and runs the reset and the inits (XLA's compiler releases the GIL).
+        # Not for agents with frozen parts: their init reads files, which a trace cannot
         t0 = time.monotonic()
         ts_shapes = init_state(env, agent, cfg, env_params, dlib, mesh, compiled, abstract=True)
         update_fn = train.compile_update(env, agent, cfg, train.make_optimizer(cfg), mesh, ts_shapes)

@@ -19,7 +19,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import ml_collections
+import numpy as np
 
+from telegate_jax import robot
 from telegate_jax.envs.observations import Observation
 from telegate_jax.envs.tracking import default_config as env_config
 from telegate_jax.nets import vae as vae_lib
@@ -156,6 +158,9 @@ class ExpertAgent:
         return {}
 
 
+FLOOR_GROUP = "fall_getup"   # the group whose motions touch the floor with more than the lower legs
+
+
 def expert_config(groups=("walk_run",), name="expert", recipe=recipes.DEFAULT):
     """Stage-II training config: the paper's hyperparameters (appendix A), then the
     training recipe's settings (`stages.recipes`: `fast` by default, `paper` exactly)."""
@@ -190,7 +195,7 @@ def expert_config(groups=("walk_run",), name="expert", recipe=recipes.DEFAULT):
     c.init_std = 0.3
     c.checkpoint_every = 50
     c.max_wall_minutes = 0.0             # > 0: stop (and checkpoint) after this much training
-    c.compile_ahead = False              # compile the update in a thread beside the setup's compiles
+    c.compile_ahead = True               # compile the update in a thread beside the setup's compiles
     c.keep_checkpoints = 3
     c.tensorboard = True
     # empty: the synthetic library. The training CLI records its --motions here (absolute
@@ -209,7 +214,22 @@ def expert_config(groups=("walk_run",), name="expert", recipe=recipes.DEFAULT):
     c.eval_seeds = 2
     c.eval_segments_per_category = 0
     c.recipe = recipe
-    return recipes.apply(c, recipe)
+    recipes.apply(c, recipe)
+    if FLOOR_GROUP in groups:
+        # its motions lie on the floor: every body's floor contact is part of the motion
+        c.env.contacts = "whole"
+    return c
+
+
+def check_contacts(cfg, library) -> None:
+    """A contact set short of the whole scene (`env.contacts`) only for motions that touch
+    the floor with the lower legs alone: a clear error when the library holds the floor
+    group's clips."""
+    contacts = cfg.env.get("contacts", "whole") if "env" in cfg else "whole"
+    floor = robot.group_index(FLOOR_GROUP)
+    if contacts != "whole" and bool(np.any(np.asarray(library.clip_group) == floor)):
+        raise ValueError(f"env.contacts={contacts!r} drops floor contacts that the motions' "
+                         f"{FLOOR_GROUP} clips make; train them with --config.env.contacts=whole")
 
 
 def agent_kwargs(cfg) -> dict:

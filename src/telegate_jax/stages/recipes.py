@@ -16,6 +16,14 @@ BeyondMimic (README, "Training recipes", has the measurements):
 | env.start_frame | first | uniform | every phase practised at once |
 | net_precision (GPU) | float32 | tensorfloat32 | tensor cores for the networks |
 | env.solver_ls_iterations | 0 (the scene's 8) | 6 | same solves (4 of 1,600 differ), ~1.1x env step |
+| vae_dtype | float32 | bfloat16 | the VAE is 91 % of the learning FLOPs; float32 parameters |
+| vae_recon_fraction | 1.0 | 0.25 | the decoder on a random quarter of each minibatch (unbiased) |
+| env.contacts | whole | lower_legs | only the soles' and shins' floor pairs (and self contacts) |
+
+The last three together: 1.54x the training rate on dance_fight (H200) and the same
+curve per env step. `expert_config` keeps the whole scene for a config whose groups
+include fall_getup, whose motions lie on the floor (the evaluation always judges in the
+whole scene).
 
 A config records its recipe in `recipe`. `--config.recipe=paper` on the training CLI
 switches every field of this table that neither the config file nor the command line
@@ -27,10 +35,12 @@ from __future__ import annotations
 RECIPES = {
     "paper": {"num_envs": 32768, "unroll_length": 20, "update_epochs": 4, "num_minibatches": 32,
               "learning_rate": 3e-4, "lr_schedule": "constant", "net_precision": "",
-              "env.profile": "default", "env.start_frame": "first", "env.solver_ls_iterations": 0},
+              "env.profile": "default", "env.start_frame": "first", "env.solver_ls_iterations": 0,
+              "vae_dtype": "float32", "vae_recon_fraction": 1.0, "env.contacts": "whole"},
     "fast": {"num_envs": 8192, "unroll_length": 24, "update_epochs": 5, "num_minibatches": 4,
              "learning_rate": 1e-3, "lr_schedule": "adaptive_kl", "net_precision": "tensorfloat32",
-             "env.profile": "fast", "env.start_frame": "uniform", "env.solver_ls_iterations": 6},
+             "env.profile": "fast", "env.start_frame": "uniform", "env.solver_ls_iterations": 6,
+             "vae_dtype": "bfloat16", "vae_recon_fraction": 0.25, "env.contacts": "lower_legs"},
 }
 DEFAULT = "fast"
 
