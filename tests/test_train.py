@@ -294,6 +294,17 @@ def test_portable_checkpoint_restores_every_field_bitwise_and_continues(setup, c
     first = list(csv.DictReader(open(tmp_path / "a" / "metrics.csv")))
     assert [int(r["update"]) for r in rows] == [1, 2, 3, 4]
     assert rows[:2] == first
+    # continued for no further update, it still writes the full checkpoint that evaluate
+    # and export read: a portable checkpoint brought back from a GPU is exported so
+    from telegate_jax.stages.run_files import load_trees
+
+    _, same = runner.run(cfg, env, agent, lib, tmp_path / "c", init_from=tmp_path / "b" / "portable",
+                         quiet=True, compiled=compiled)
+    step, params, normalizer = load_trees(tmp_path / "c")
+    assert step == cfg.num_updates == int(same.update)
+    for x, y in zip(jax.tree_util.tree_leaves(jax.device_get(cont.params)),
+                    jax.tree_util.tree_leaves(params), strict=True):
+        np.testing.assert_array_equal(x, np.asarray(y))
 
 
 def test_portable_checkpoint_of_the_paper_sized_expert_fits_its_limits(tmp_path):

@@ -320,9 +320,9 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
     setup["checkpoint_s"] = time.monotonic() - t0   # the checkpointer, and a resume's restore
     if ahead is not None:
         update_fn = ahead   # waits for the thread's executable at the first update
-    elif update_fn is None:
+    elif update_fn is None and int(ts.update) < cfg.num_updates:
         update_fn = train.compile_update(env, agent, cfg, train.make_optimizer(cfg), mesh, ts)
-    if compiled is not None:
+    if compiled is not None and update_fn is not None:
         compiled[key] = update_fn
     eval_every = int(cfg.get("eval_every", 0)) if evaluator is not None else 0
     if int(ts.update) >= cfg.num_updates:
@@ -342,7 +342,9 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
         sys.stderr.flush()
     progress = console.ProgressLine(sys.stderr)
     t_start = time.monotonic()
-    last_saved = start_update
+    # a continued run saves a full checkpoint even when it trains no further, so that
+    # evaluate and export read a portable checkpoint brought from another machine
+    last_saved = None if init_from else start_update
     compile_s = None
     steady_s = 0.0
     eval_s = 0.0
