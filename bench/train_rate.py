@@ -3,8 +3,8 @@
     python bench/train_rate.py --config experiments/walk_run.py [--num-envs N] [--updates 5]
         [--motions PATH] [--set FIELD=VALUE ...] [--json FILE]
 
-At the config's env count and physics profile it times, one after the other on the same
-device: the bare MJX physics (identical standing robots), the env step with zero actions
+At the config's env count, physics profile and contact set it times, one after the other on the same
+device: the bare MJX physics of the env's model (identical standing robots), the env step with zero actions
 (`TrackingEnv.step_batch`), and `--updates` training updates after one untimed update
 (the compile). It prints env steps/s for each, training / env and training / physics,
 and splits a training update into the env's share (its steps at the env rate) and the
@@ -57,11 +57,13 @@ def measure(cfg, library, updates: int, log=print, training_only=False) -> dict:
     steps = int(cfg.unroll_length)
     out = {"device": f"{jax.devices()[0].device_kind} x{jax.device_count()}", "num_envs": n,
            "profile": profile, "unroll_length": steps, "recipe": cfg.get("recipe", ""),
-           "net_precision": cfg.get("net_precision", "")}
+           "net_precision": cfg.get("net_precision", ""), "contacts": cfg.env.get("contacts", "whole")}
     log(f"device {out['device']}; {n} envs, profile {profile}, recipe {out['recipe']}")
     env = TrackingEnv(cfg.env)
     if not training_only:
-        rate, compile_s, ncon = bench.bench_physics(bench.scene_model(profile), n, substeps, 4 * steps)
+        # the env's own model (its contact set, timestep and solver caps): the physics the
+        # env step and the training run, so the three rates compare like for like
+        rate, compile_s, ncon = bench.bench_physics(env.mj_model, n, substeps, 4 * steps)
         out.update(physics=rate, physics_compile_s=compile_s, ncon=ncon)
         log(f"  physics {rate:,.0f} env steps/s (compile {compile_s:.1f} s)")
         rate, compile_s, _ = bench.bench_env(env, library, n, 4 * steps)
@@ -91,7 +93,8 @@ def measure(cfg, library, updates: int, log=print, training_only=False) -> dict:
 
 
 def table(r: dict) -> str:
-    head = f"{r['device']}, {r['num_envs']} envs, profile {r['profile']}, recipe {r['recipe']}"
+    head = (f"{r['device']}, {r['num_envs']} envs, profile {r['profile']}, contacts "
+            f"{r.get('contacts', 'whole')}, recipe {r['recipe']}")
     if "env" not in r:  # --training-only
         return "\n".join([f"| {head} | |", "|---|---:|", f"| training (env steps/s) | {r['training']:,.0f} |",
                           f"| s per update | {r['update_s']:.2f} |",

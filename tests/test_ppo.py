@@ -256,6 +256,16 @@ def test_train_rate_benchmark_reports_physics_env_and_training_from_one_process(
     assert r["physics"] > 0 and r["env"] > 0 and r["training"] > 0
     assert r["training_over_env"] == pytest.approx(r["training"] / r["env"])
     assert r["env_share_of_update_s"] + r["networks_share_of_update_s"] == pytest.approx(r["update_s"])
+    # the physics runs the env's own model: the default recipe's lower legs' contacts, not
+    # the whole scene's, so the training / env / physics rates compare like for like
+    from telegate_jax.envs import bench
+    from telegate_jax.envs.tracking import TrackingEnv
+    from telegate_jax.stages.expert import expert_config
+
+    env = TrackingEnv(expert_config().env)
+    assert r["contacts"] == env.config.contacts == "lower_legs"
+    whole = bench.bench_physics(bench.scene_model("fast"), 2, 1, 1)[2]
+    assert r["ncon"] == int(np.asarray(env.template._impl.ncon).reshape(-1)[0]) < whole
     # --training-only (bench/gpu.sh xlaflags): the updates alone, the first one's compile timed
     only = tmp_path / "only.json"
     assert bench_module("train_rate").main([
