@@ -479,3 +479,22 @@ def test_progress_line_names_what_the_plot_names_and_hides_what_is_not_known():
     assert "tracking reward  4.71" in first and "SR 25 %" in first
     later = runner._progress(2, 30, 320, 150.0, 90.0, {**metrics, "rollout/episode_length": 12.0})
     assert "eta    1.5 min" in later and "ep len  12.0" in later
+
+
+def test_a_gpu_sized_config_on_the_cpu_gets_a_note_naming_the_cpu_sized_one():
+    """The default recipe's 8192 x 24 update on the CPU: a note that says so and names the
+    smoke config; none for the smoke config's size or on a GPU."""
+    from telegate_jax.stages import recipes
+
+    cfg = expert.expert_config()
+    note = recipes.cpu_note("cpu", cfg.num_envs, cfg.unroll_length)
+    assert note and "8192 envs x 24 steps" in note and "experiments/smoke.py" in note
+    assert recipes.cpu_note("gpu", cfg.num_envs, cfg.unroll_length) is None
+    import importlib.util
+
+    smoke_py = Path(__file__).parents[1] / "experiments" / "smoke.py"
+    spec = importlib.util.spec_from_file_location("_smoke", smoke_py)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    smoke = module.get_config()
+    assert recipes.cpu_note("cpu", smoke.num_envs, smoke.unroll_length) is None

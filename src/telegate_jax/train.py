@@ -104,6 +104,13 @@ def main(argv):
               f"{lib.num_frames / lib.fps / 60:.1f} min; recipe {cfg.get('recipe', '-')}, "
               f"{cfg.num_envs} envs x {cfg.unroll_length} steps, profile {cfg.env.profile} "
               f"({time.time() - STARTED_AT:.0f} s after start)", file=sys.stderr)
+        import jax
+
+        from telegate_jax.stages.recipes import cpu_note
+
+        note = cpu_note(jax.default_backend(), cfg.num_envs, cfg.unroll_length)
+        if note:
+            print(note, file=sys.stderr)
         if cfg.get("experts", ""):  # gate, top-2, oracle, DAgger: frozen expert runs
             gate.resolve_config(cfg, note=lambda line: print(line, file=sys.stderr))
         t0 = time.monotonic()

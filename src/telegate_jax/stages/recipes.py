@@ -86,3 +86,20 @@ def switch(cfg, base, overridden=()):
             continue
         _set(cfg, field, value)
     return cfg
+
+
+# env steps per update above which a CPU run is GPU-sized: a 2-core CPU steps the env at
+# ~300-900 env steps/s (bench/README.md §2), so the fast recipe's 196,608 env steps an
+# update take minutes of env stepping alone there
+CPU_STEPS_PER_UPDATE = 16384
+
+
+def cpu_note(backend: str, num_envs: int, unroll_length: int) -> str | None:
+    """A line for a GPU-sized config started on the CPU (None otherwise): it runs, only
+    at minutes an update, and the CPU-sized config is a flag away."""
+    steps = num_envs * unroll_length
+    if backend != "cpu" or steps <= CPU_STEPS_PER_UPDATE:
+        return None
+    return (f"note: JAX runs on the CPU here, and {num_envs} envs x {unroll_length} steps is a "
+            f"GPU-sized update (minutes each on a CPU); experiments/smoke.py (`make demo`) is "
+            f"CPU-sized, or lower --config.num_envs")
