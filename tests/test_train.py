@@ -206,6 +206,14 @@ def test_train_cli_smoke_run(tmp_path, capsys):
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     assert [r["eval/sr"] != "nan" for r in rows] == [True, True]
     assert (out / "metrics.csv").is_file() and any((out / "tb").iterdir())
+    # its portable folder continued for no update (README: a GPU run's weights brought
+    # back): a full checkpoint for evaluate and export, and a line that says so
+    back = subprocess.run(cmd[:-1] + ["--init_from=cli/portable", "--run_dir=back", "--config.num_envs=2",
+                                      "--config.compile_ahead=false"],
+                          capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert back.returncode == 0, back.stderr[-3000:]
+    assert "nothing to train: the run is at update 2 of 2" in back.stdout, back.stdout
+    assert (tmp_path / "back" / "checkpoints" / "2").is_dir()
     _evaluation_finds_the_training_motions(out, motions, capsys)
     bad = subprocess.run(cmd[:5] + ["--motions=/nonexistent.csv", f"--run_dir={tmp_path / 'x'}"],
                          capture_output=True, text=True, timeout=600)

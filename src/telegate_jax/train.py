@@ -129,11 +129,15 @@ def main(argv):
     f = summary["final"]
     nan = float("nan")
     sr = summary["eval"].get("eval/sr")
-    print(f"{'interrupted' if summary['interrupted'] else 'done'}: {summary['updates']} updates, "
-          f"{summary['env_steps']} env steps in {summary['wall_s']:.0f} s; "
-          f"tracking reward {f.get('rollout/tracking_reward', nan):.3f}, "
-          f"episode length {f.get('rollout/episode_length', nan):.1f}"
-          + (f"; SR {100 * sr:.1f} % ({summary['eval_s']:.0f} s of evaluation)" if sr is not None else ""))
+    if not f:   # no update ran in this process (a continuation already at num_updates)
+        print(f"nothing to train: the run is at update {summary['updates']} of {cfg.num_updates}")
+    else:
+        print(f"{'interrupted' if summary['interrupted'] else 'done'}: {summary['updates']} updates, "
+              f"{summary['env_steps']} env steps in {summary['wall_s']:.0f} s; "
+              f"tracking reward {f.get('rollout/tracking_reward', nan):.3f}, "
+              f"episode length {f.get('rollout/episode_length', nan):.1f}"
+              + (f"; SR {100 * sr:.1f} % ({summary['eval_s']:.0f} s of evaluation)"
+                 if sr is not None else ""))
     print(f"checkpoint: {_shown(summary['checkpoint'])} (portable: {_shown(summary['portable'])})")
     print(f"logs: {run_dir / 'metrics.csv'}, TensorBoard: {run_dir / 'tb'}")
     return 0
