@@ -250,7 +250,7 @@ def test_gate_cli_sets_up_the_run(tiny_expert_runs, tmp_path):
     out = subprocess.run(args, capture_output=True, text=True, env={**os.environ, "JAX_PLATFORMS": "cpu"},
                          timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]
-    assert "done: 0 updates" in out.stdout
+    assert "nothing to train: the run is at update 0 of 0" in out.stdout
     assert runs.load_config(tmp_path / "gate").expert_groups == ",".join(GROUPS)
     bad = subprocess.run(args[:-1] + ["--config.experts=" + str(tmp_path / "missing")],
                          capture_output=True, text=True, env={**os.environ, "JAX_PLATFORMS": "cpu"})
