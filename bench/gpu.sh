@@ -41,7 +41,8 @@
 #                             multitrack.tgz (each job's log, metrics.csv, summary, config and
 #                             learning curve, refreshed as they run) and one learning-curve
 #                             PNG of all jobs
-#   bench/gpu.sh finish       evaluate runs/$RUN_NAME (SEEDS, default 2, the issue protocol)
+#   bench/gpu.sh finish       evaluate runs/$RUN_NAME (SEEDS, default 2, the issue protocol;
+#                             EVAL_ARGS: more evaluate flags, e.g. "--synth-version 1")
 #                             and export it: report.tgz (metrics.json, table.md, plots) and
 #                             policy.tgz (policy.npz + policy.json) in $OUT
 #   bench/gpu.sh envbench     the env step rate against the raw physics, PROFILE (default
@@ -220,7 +221,7 @@ print("first update %.1f s; setup %s; %.2f min" % (s["first_update_s"], {k: roun
   finish)
     rm -rf /tmp/report /tmp/policy
     stamp "evaluate"
-    python -m telegate_jax.evaluate --run "$RUN" $(motions_flag) --seeds "${SEEDS:-2}" --out /tmp/report \
+    python -m telegate_jax.evaluate --run "$RUN" $(motions_flag) --seeds "${SEEDS:-2}" ${EVAL_ARGS:-} --out /tmp/report \
         2>&1 | drop_warnings | tee "$OUT/evaluate.log"
     rc=$?
     stamp "export"

@@ -436,6 +436,30 @@ def test_cli_errors_are_one_line_and_exit_2(tmp_path, capsys, tiny_expert_runs, 
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
 
 
+def test_synth_version_scores_a_run_on_that_generators_library(monkeypatch, tmp_path):
+    """`--synth-version N` evaluates on version N of the synthetic library, with the run's
+    minutes, seed and groups, whatever motions the run trained on; with --motions it is
+    refused."""
+    from telegate_jax.stages import expert
+
+    asked = []
+    monkeypatch.setattr(library, "default_library",
+                        lambda **kw: asked.append(kw) or train_helpers.tiny_library())
+    cfg = expert.expert_config(groups=("walk_run",))
+    cfg.synth_minutes, cfg.synth_seed = 3.0, 5
+    real = tmp_path / "clips"
+    real.mkdir()
+    cfg.motions = str(real)                  # trained on real motions that are here
+    run = dataclasses.make_dataclass("Run", ["cfg"])(cfg)
+    _, label = eval_cli._library([run], None, None, synth_version=2)
+    _, label_1 = eval_cli._library([run], None, None, synth_version=1)
+    assert [(kw["version"], kw["minutes"], kw["seed"]) for kw in asked] == [(2, 3.0, 5), (1, 3.0, 5)]
+    assert "generator v2" in label and "groups walk_run" in label and "generator v1" in label_1
+    assert cfg.motions == str(real) and cfg.synth_version == 1   # the run's config untouched
+    with pytest.raises(eval_cli.EvaluationError, match="--synth-version"):
+        eval_cli._library([run], [str(real)], None, synth_version=2)
+
+
 def test_cli_subprocess_exit_code(tmp_path):
     p = subprocess.run([sys.executable, "-m", "telegate_jax.evaluate", "--run", str(tmp_path / "absent")],
                        capture_output=True, text=True, timeout=120)

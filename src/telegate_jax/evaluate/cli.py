@@ -22,6 +22,7 @@ from telegate_jax.evaluate.rollout import (
 from telegate_jax.motion import library as lib_mod
 from telegate_jax.motion.formats import MotionFormatError
 from telegate_jax.motion.library import config_library, config_motion_paths
+from telegate_jax.motion.synth import library as synth_library
 from telegate_jax.stages.runs import load_run
 
 
@@ -41,6 +42,10 @@ def _parser():
     p.add_argument("--category", choices=robot.CATEGORIES, default=None,
                    help="the category of every --motions file (instead of manifests, npz fields "
                         "and file names)")
+    p.add_argument("--synth-version", type=int, default=None, choices=synth_library.VERSIONS,
+                   help="evaluate on this version of the synthetic library (the runs' minutes, "
+                        "seed and groups) instead of the runs' own motions: a run trained on "
+                        "one generator version, scored on another's benchmark")
     p.add_argument("--seeds", type=int, default=4, help="seeds per segment: new randomisation and noise each")
     p.add_argument("--noise-scale", type=float, default=1.0, help="observation noise (0: off)")
     p.add_argument("--randomize-scale", type=float, default=1.0, help="domain randomisation (0: nominal)")
@@ -68,7 +73,10 @@ def load_runs(paths, step):
     return runs
 
 
-def _library(runs, motions, fps, category=None):
+def _library(runs, motions, fps, category=None, synth_version=None):
+    if motions and synth_version is not None:
+        raise EvaluationError("--motions and --synth-version: name one (--synth-version picks "
+                              "the synthetic library)")
     if motions:
         for m in motions:
             if not Path(m).exists():
@@ -90,13 +98,16 @@ def _library(runs, motions, fps, category=None):
     # the motions the runs trained on, when they all name the same ones and these are here
     recorded = {str(r.cfg.get("motions", "")) for r in runs}
     paths = config_motion_paths(cfg)
-    if len(recorded) == 1 and paths and all(Path(p).exists() for p in paths):
+    if synth_version is not None:
+        with cfg.unlocked():             # a config from before the field has none
+            cfg.motions, cfg.synth_version = "", synth_version
+    elif len(recorded) == 1 and paths and all(Path(p).exists() for p in paths):
         try:
             lib = config_library(cfg)
         except (MotionFormatError, ValueError, OSError) as exc:
             raise EvaluationError(str(exc)) from None
         return lib, f"the runs' training motions ({' '.join(paths)}; groups {cfg.groups or 'all'})"
-    if any(recorded):
+    if any(recorded) and synth_version is None:
         print("note: " + ("the runs trained on different motions" if len(recorded) > 1 else
                           f"the run's training motions are not here ({' '.join(paths)})")
               + "; evaluating on the synthetic library (--motions names others)", file=sys.stderr)
@@ -125,7 +136,8 @@ def main(argv=None, compiled: dict | None = None) -> int:
         if args.fps is not None and not args.fps > 0:
             raise EvaluationError(f"--fps {args.fps}: must be > 0")
         runs = load_runs(args.run, args.step)
-        library, motions_label = _library(runs, args.motions, args.fps, args.category)
+        library, motions_label = _library(runs, args.motions, args.fps, args.category,
+                                          args.synth_version)
         segs = limit_segments(library, args.limit)
         names = _run_names(runs)
         out = Path(args.out or Path("report") / "+".join(Path(n).name for n in names))
