@@ -152,6 +152,28 @@ def test_synthetic_library_asked_for_at_once_is_generated_once(tmp_path):
     assert results[0][1] == results[1][1]
 
 
+def test_an_unguarded_script_gets_an_error_not_a_deadlock(tmp_path):
+    """A script asking for the library at its top level (no `__main__` guard): the
+    generator's worker processes re-import it, and without the check the re-import waited
+    forever for the cache lock its parent held. It must fail fast, saying what to do."""
+    import os
+    import subprocess
+    import sys
+
+    from telegate_jax.motion.synth import library as synth_library
+
+    if synth_library._available_cpus() < 2:
+        pytest.skip("one CPU: the generator runs in-process, with no workers to re-import")
+    script = tmp_path / "unguarded.py"
+    script.write_text("from telegate_jax.motion.library import default_library\n"
+                      "default_library(minutes=0.2, seed=3)\n")
+    env = {**os.environ, "TELEGATE_DATA": str(tmp_path / "data"), "JAX_PLATFORMS": "cpu"}
+    p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env,
+                       timeout=300)
+    assert p.returncode != 0
+    assert 'if __name__ == "__main__":' in p.stderr.strip().splitlines()[-1], p.stderr[-2000:]
+
+
 def test_the_synthetic_cache_is_named_by_the_generator_version(tmp_path, monkeypatch):
     """A changed generator (a new VERSION) must not read the clips an older one cached."""
     from telegate_jax.motion.synth import library as synth_library

@@ -337,6 +337,20 @@ def synthetic_cache_dir(minutes: float, seed: int, version: int | None = None) -
     return Path(base) / "synth" / f"v{version}_seed{seed}_{minutes:g}min"
 
 
+def _refuse_while_a_child_imports_main() -> None:
+    """The generator's worker processes (forkserver or spawn) re-import the main script. A
+    script that asks for the library at its top level, with no `__main__` guard, would then
+    ask again from the child, which would wait forever for the cache lock its parent holds
+    while the parent waits for the child: raise instead (the parent then gets a broken pool
+    and says what to do). `_inheriting` is multiprocessing's own mark of that phase."""
+    import multiprocessing
+
+    if getattr(multiprocessing.current_process(), "_inheriting", False):
+        raise RuntimeError(
+            "the synthetic library was asked for while a worker process re-imported the main "
+            "script: put the script's work under `if __name__ == \"__main__\":`")
+
+
 def default_library(*, minutes: float = 6.0, seed: int = 0, groups=None,
                     progress=None, version: int | None = None) -> MotionLibrary:
     """The synthetic library, generated on first use and cached (clips + library.npz).
@@ -347,6 +361,7 @@ def default_library(*, minutes: float = 6.0, seed: int = 0, groups=None,
     folder = synthetic_cache_dir(minutes, seed, version)
     lib_path = folder / "library.npz"
     if not lib_path.is_file():
+        _refuse_while_a_child_imports_main()
         folder.mkdir(parents=True, exist_ok=True)
         with open(folder / ".lock", "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)   # released when the file closes
