@@ -3,19 +3,23 @@ forward and backward on one minibatch, its time, XLA's FLOP count and the FLOP r
 hardware reached on it.
 
     python bench/net_parts.py [--minibatch 49152] [--precision tensorfloat32]
-        [--attention einsum broadcast] [--repeats 10] [--json PATH]
+        [--attention einsum broadcast] [--vae-dtype bfloat16] [--recon-fraction 0.25]
+        [--repeats 10] [--json PATH]
 
 Parts (each a gradient of a scalar loss with respect to the part's parameters, as in an
 SGD step; the attention core with respect to its queries, keys and values):
   encoder    the VAE encoder, 5 history frames + [CLS] -> (mu, log sigma)
-  decoder    the VAE decoder, z -> 3 future frames, with its reconstruction MSE
+  decoder    the VAE decoder, z -> 3 future frames, with its reconstruction MSE, on the
+             reconstruction's share of the minibatch
   attention  the encoder's softmax attention core alone (6 tokens, 8 heads of 32), x 3
              layers' worth is inside `encoder`
   actor      the actor MLP on (o, m, z)
   critic     the critic MLP on the privileged observation
   sgd step   the whole PPO + VAE loss, gradient and Adam step (bench/net_precision.py)
-A part whose FLOP rate is far below the others' is where the GPU idles. Measures;
-asserts nothing. Default minibatch: the fast recipe's (8192 x 24 / 4).
+MFLOP / sample is per minibatch sample, so the parts add up to the step. A part whose
+FLOP rate is far below the others' is where the GPU idles. Measures; asserts nothing.
+Defaults: the default recipe's minibatch (8192 x 24 / 4), VAE dtype and reconstruction
+share.
 """
 
 from __future__ import annotations
@@ -37,7 +41,7 @@ def _scalar(tree):
     return sum(jnp.mean(jnp.square(x.astype(jnp.float32))) for x in jax.tree_util.tree_leaves(tree))
 
 
-def parts(batch: int, attention: str):
+def parts(batch: int, attention: str, vae_dtype: str = "float32", recon_fraction: float = 1.0):
     """name -> (function of (params, inputs), params, inputs) for each part."""
     from telegate_jax.nets import policy
     from telegate_jax.nets import vae as vae_lib
@@ -46,11 +50,12 @@ def parts(batch: int, attention: str):
     key = jax.random.PRNGKey(1)
     z = jax.random.normal(key, (batch, vae_lib.LATENT_DIM))
     out = {}
-    enc = vae_lib.Encoder(attention=attention)
+    enc = vae_lib.Encoder(attention=attention, dtype=vae_dtype)
     out["encoder"] = (lambda p, x: _scalar(enc.apply(p, x)), enc.init(key, obs.history[:1]), obs.history)
-    dec = vae_lib.Decoder(attention=attention)
+    dec = vae_lib.Decoder(attention=attention, dtype=vae_dtype)
+    keep = max(1, round(recon_fraction * batch))
     out["decoder"] = (lambda p, x: jnp.mean(vae_lib.reconstruction_loss(dec.apply(p, x[0]), x[1])),
-                      dec.init(key, z[:1]), (z, obs.future))
+                      dec.init(key, z[:1]), (z[:keep], obs.future[:keep]))
     qkv = tuple(jax.random.normal(k, (batch, 6, 8, 32)) for k in jax.random.split(key, 3))
     core = vae_lib.ATTENTION[attention]
     out["attention"] = (lambda p, x: _scalar(core(*p)), qkv, ())
@@ -62,23 +67,27 @@ def parts(batch: int, attention: str):
     return out
 
 
-def measure(batch=49152, precision="", attention="einsum", repeats=10):
+def measure(batch=49152, precision="", attention="einsum", repeats=10, vae_dtype=None,
+            recon_fraction=None):
+    """A row per part and one for the whole SGD step; `vae_dtype` and `recon_fraction`
+    default to the default recipe's."""
     from telegate_jax.ppo import train
     from telegate_jax.stages import expert
 
     cfg = expert.expert_config()
     cfg.net_precision = precision
+    vae_dtype = vae_dtype or cfg.vae_dtype
+    recon_fraction = cfg.vae_recon_fraction if recon_fraction is None else recon_fraction
     whole = npb.measure([precision or "float32"], minibatch=batch, rollout_envs=8, repeats=repeats,
-                        attentions=(attention,))[0]
+                        attentions=(attention,), vae_dtypes=(vae_dtype,),
+                        recon_fractions=(recon_fraction,))[0]
     rows = []
-    for name, (loss, params, inputs) in parts(batch, attention).items():
+    for name, (loss, params, inputs) in parts(batch, attention, vae_dtype, recon_fraction).items():
         def step(p, x, _loss=loss):
             with train.net_precision(cfg):
                 return jax.value_and_grad(_loss)(p, x)
 
-        fn = jax.jit(step)
-        _, compile_s, seconds = npb._time(fn, (params, inputs), repeats)
-        flops = npb._flops(fn, (params, inputs))
+        _, compile_s, seconds, flops = npb._time(step, (params, inputs), repeats)
         rows.append({"part": name, "ms": 1e3 * seconds, "mflop_per_sample": flops / batch / 1e6,
                      "tflop_per_s": flops / seconds / 1e12, "compile_s": compile_s})
         print(json.dumps(rows[-1]), flush=True)
@@ -96,16 +105,25 @@ def main(argv=None):
     p.add_argument("--minibatch", type=int, default=npb.SHAPES["fast"][0])
     p.add_argument("--precision", default="", help="net_precision (GPU only; empty: float32)")
     p.add_argument("--attention", nargs="+", default=["einsum"], help="nets.vae.ATTENTION names")
+    p.add_argument("--vae-dtype", choices=["float32", "bfloat16"], default=None,
+                   help="the VAE's activations (default: the default recipe's)")
+    p.add_argument("--recon-fraction", type=float, default=None,
+                   help="the decoder's share of the minibatch (default: the default recipe's)")
     p.add_argument("--repeats", type=int, default=10)
     p.add_argument("--json")
     args = p.parse_args(argv)
     from telegate_jax import jax_cache
+    from telegate_jax.stages import expert
 
     jax_cache.enable()
+    recipe = expert.expert_config()
+    vae_dtype = args.vae_dtype or recipe.vae_dtype
+    recon = recipe.vae_recon_fraction if args.recon_fraction is None else args.recon_fraction
     device = jax.devices()[0].device_kind
-    print(f"device: {device}; minibatch {args.minibatch}; precision {args.precision or 'float32'}",
-          flush=True)
-    table = {att: measure(args.minibatch, args.precision, att, args.repeats) for att in args.attention}
+    print(f"device: {device}; minibatch {args.minibatch}; precision {args.precision or 'float32'}; "
+          f"VAE {vae_dtype}, reconstruction on {recon:g} of the minibatch", flush=True)
+    table = {att: measure(args.minibatch, args.precision, att, args.repeats, vae_dtype, recon)
+             for att in args.attention}
     print(f"\n{'attention':<10} {'part':<10} {'fwd+bwd':>10} {'MFLOP/sample':>13} {'TFLOP/s':>8}")
     for att, rows in table.items():
         for r in rows:
@@ -114,7 +132,8 @@ def main(argv=None):
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"device": device, "minibatch": args.minibatch,
-                       "precision": args.precision or "float32", "rows": table}, f, indent=2)
+                       "precision": args.precision or "float32", "vae_dtype": vae_dtype,
+                       "recon_fraction": recon, "rows": table}, f, indent=2)
 
 
 if __name__ == "__main__":

@@ -1,5 +1,7 @@
 """PPO pieces against independent references, and the VAE's losses and gradients."""
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -178,6 +180,26 @@ def test_precision_benchmark_batch_is_on_policy():
     batch = bench.on_policy_batch(agent, params, norm, obs, jax.random.PRNGKey(3))
     logp, *_ = agent.evaluate(params, norm, obs, batch["extras"], batch["action"])
     np.testing.assert_allclose(np.exp(logp - batch["logp"]), 1.0, atol=1e-4)
+
+
+def test_net_parts_benchmark_accounts_for_the_sgd_step(tmp_path):
+    """bench/net_parts.py (`bench/gpu.sh netparts`) on the default recipe's VAE settings: a
+    row per part and the whole step, and the parts' FLOPs (the attention core is inside the
+    encoder) add up to nearly all of the step's, the rest being the losses and Adam."""
+    from conftest import bench_module
+
+    from telegate_jax.stages import expert
+
+    out = tmp_path / "parts.json"
+    bench_module("net_parts").main(["--minibatch", "16", "--repeats", "1", "--json", str(out)])
+    report = json.loads(out.read_text())
+    recipe = expert.expert_config()
+    assert (report["vae_dtype"], report["recon_fraction"]) == (recipe.vae_dtype, recipe.vae_recon_fraction)
+    rows = {r["part"]: r for r in report["rows"]["einsum"]}
+    assert set(rows) == {"encoder", "decoder", "attention", "actor", "critic", "sgd step"}
+    assert all(r["ms"] > 0 and r["mflop_per_sample"] > 0 for r in rows.values())
+    parts = sum(rows[k]["mflop_per_sample"] for k in ("encoder", "decoder", "actor", "critic"))
+    assert 0.9 * rows["sgd step"]["mflop_per_sample"] < parts <= rows["sgd step"]["mflop_per_sample"]
 
 
 def test_eta_counts_remaining_updates_or_the_wall_limit_whichever_ends_first():
