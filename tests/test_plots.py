@@ -82,6 +82,19 @@ def test_a_single_run_s_categories_get_their_own_success_rate_lines(tmp_path):
     assert [ln.get_label() for ln in minutes.lines] == ["a", "b"]
 
 
+def test_the_top_minutes_axis_has_ticks_only_within_the_first_run_s_minutes(tmp_path):
+    # a second run twice as long in env steps widens the steps axis; the first run's minutes
+    # (2.0-4.5) must not be labelled beyond its own end by extrapolation
+    _write_run(tmp_path / "short", _rows([0.9] * 6, sr_every=2))
+    _write_run(tmp_path / "long", _rows([0.9] * 12, sr_every=2))
+    fig = plots.learning_curve_figure([tmp_path / "short", tmp_path / "long"])
+    fig.canvas.draw()
+    (top,) = _axis(fig, "success rate, in-training").child_axes
+    ticks = list(top.get_xticks())
+    assert ticks and min(ticks) >= 2.0 and max(ticks) <= 4.5
+    assert "(short)" in top.get_xlabel()
+
+
 def test_learning_curve_writes_png_and_names_a_missing_metrics_file(tmp_path):
     _write_run(tmp_path / "run", _rows([0.9, 0.8]))
     out = plots.learning_curve([tmp_path / "run"], tmp_path / "figs" / "curve.png")

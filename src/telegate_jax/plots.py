@@ -104,6 +104,14 @@ def learning_curve_figure(run_dirs):
                                                          lambda t: _interp(t, minutes, steps)))
         top.set_xlabel("wall-clock minutes" + (f" ({Path(run_dirs[0]).name})" if len(run_dirs) > 1 else ""),
                        fontsize=8)
+        # ticks only where that run has minutes: beyond its last row (a longer second run
+        # widens the axis) the mapping is an extrapolation, not a time the run took
+        timed = [t for t in minutes if math.isfinite(t)]
+        if timed:
+            from matplotlib.ticker import MaxNLocator
+
+            lo, hi = min(timed), max(timed)
+            top.set_xticks([t for t in MaxNLocator(nbins=6).tick_values(lo, hi) if lo <= t <= hi])
     for ax in axes.flat:
         ax.grid(alpha=0.3)
         ax.ticklabel_format(axis="y", useOffset=False)
