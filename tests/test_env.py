@@ -419,6 +419,24 @@ def test_100_random_steps_no_nan_resets_happen_metrics_finite(env, lib, jitted):
     assert (np.asarray(s.frame) >= start).all() and (np.asarray(s.frame) <= np.asarray(s.segment_end)).all()
 
 
+def test_contact_slots_are_the_soles_floor_and_the_self_pairs_of_the_env_s_own_step(env, lib, jitted):
+    """The env finds its static contact slots with a program that returns only the
+    contacts' geom ids; the contacts of the env's own compiled step must give the same
+    slots: for each side, every slot pairing the floor with that side's sole, and every
+    slot without the floor."""
+    reset, step = jitted
+    params, dlib = env.default_params(lib), lib.to_device()
+    s = step(params, dlib, reset(params, dlib, jax.random.PRNGKey(4)), jnp.zeros((NUM_ENVS, 29)))
+    g1, g2 = (np.asarray(g)[0] for g in (s.data._impl.contact.geom1, s.data._impl.contact.geom2))
+    m = env.mj_model
+    floor = m.geom("floor").id
+    for side, slots in zip(("left", "right"), np.asarray(env.foot_slots), strict=True):
+        sole = {m.geom(f"{side}_foot_in_col").id, m.geom(f"{side}_foot_out_col").id}
+        want = [i for i in range(len(g1)) if floor in (g1[i], g2[i]) and {g1[i], g2[i]} & sole]
+        assert want and list(slots) == want, side
+    assert list(np.asarray(env.self_slots)) == [i for i in range(len(g1)) if floor not in (g1[i], g2[i])]
+
+
 def test_a_physics_blow_up_terminates_with_the_termination_penalty(env, lib, jitted):
     """An env whose physics goes non-finite fails like a fall: terminated, and its reward is
     the termination penalty (dt x weight), not 0, which would reward blowing up the physics."""

@@ -192,15 +192,19 @@ class TrackingEnv:
         return mj_data
 
     def _contact_slots(self, m):
-        """MJX contact slots are static: find the sole-floor and the self pairs once, from
-        one forward pass on the host CPU (on a GPU, compiling MJX's forward autotunes kernels
-        for a program that runs once)."""
+        """MJX contact slots are static: find the sole-floor and the self pairs once, on
+        the host CPU (on a GPU, compiling MJX's forward autotunes kernels for a program that
+        runs once). Only the slots' geom ids leave the program, so XLA drops the rest of the
+        forward: ~1/9 of the whole forward's compile, the same ids."""
         device = host.setup_device()
         model, data = ((self.model, self.template) if device is None
                        else (mjx.put_model(m, device=device), mjx.put_data(m, self._stand(m), device=device)))
-        d = jax.jit(mjx.forward)(model, data)  # eager MJX dispatch is slow
-        g1 = np.asarray(d._impl.contact.geom1)
-        g2 = np.asarray(d._impl.contact.geom2)
+
+        def slot_geoms(model, data):
+            contact = mjx.forward(model, data)._impl.contact
+            return contact.geom1, contact.geom2
+
+        g1, g2 = (np.asarray(g) for g in jax.jit(slot_geoms)(model, data))  # eager MJX dispatch is slow
         floor = m.geom("floor").id
         names = [m.geom(i).name for i in range(m.ngeom)]
         feet = []
