@@ -1,4 +1,8 @@
-"""Expert for the dance_fight group (dance and martial arts clips), default (fast) recipe.
+"""Expert for the dance_fight group (dance and martial arts clips), `fast_horizon` recipe.
+
+`fast_horizon` is the default `fast` recipe with gamma 0.99 and the penalties ramped in over
+200 updates (stages/recipes.py): on these clips, more SR in its first 20 minutes than
+`fast` (bench/README.md §1). `--config.recipe=fast` or `=paper` switch back.
 
 G1 Moves' 47 dance and karate clips: `make gpu-prep` packs them into .gpu_data/dance_fight;
 `--motions .gpu_data/dance_fight` (or the CSV folder) trains on them. A GPU run."""
@@ -7,7 +11,7 @@ from telegate_jax.stages.expert import expert_config
 
 
 def get_config():
-    c = expert_config(groups=("dance_fight",), name="dance_fight")
+    c = expert_config(groups=("dance_fight",), name="dance_fight", recipe="fast_horizon")
     # the in-training evaluation of G1 Moves' 178 segments takes ~5 s on an H200 whatever
     # the batch (500 sequential steps); every 25 updates of 1.7 s that was 12.7 % of the
     # training time, every 50 it is ~6 %

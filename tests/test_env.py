@@ -172,6 +172,21 @@ def test_penalties_are_zero_at_rest(lib):
         assert float(pen[name]) > 0, name
 
 
+def test_penalty_ramp_scales_every_penalty_but_termination_up_to_the_paper_weights():
+    ramp = [float(rewards.penalty_ramp(u, 0.25, 200)) for u in (0, 100, 200, 500)]
+    np.testing.assert_allclose(ramp, [0.25, 0.625, 1.0, 1.0], rtol=1e-6)
+    assert float(rewards.penalty_ramp(0, 0.25, 0)) == 1.0   # off: the paper's weights
+    w = rewards.RewardWeights()
+    half = rewards.ramp_penalties(w, 0.5)
+    tracking = {k: 1.0 for k in rewards.TRACKING_TERMS}
+    penalties = {k: 2.0 for k in rewards.PENALTY_TERMS}
+    total, _ = rewards.combine(half, tracking, penalties, 0.02)
+    # by hand from the paper's weights: tracking whole, termination whole, the rest halved
+    hand = (sum(getattr(w, k) for k in rewards.TRACKING_TERMS) + 2.0 * w.termination
+            + 0.5 * 2.0 * sum(getattr(w, k) for k in rewards.PENALTY_TERMS if k != "termination"))
+    np.testing.assert_allclose(float(total), 0.02 * hand, rtol=1e-6)
+
+
 # ------------------------------------------------------------------ observations
 
 def _rot_inv(q, v):
@@ -451,6 +466,25 @@ def test_a_physics_blow_up_terminates_with_the_termination_penalty(env, lib, jit
     assert float(s.reward[0]) == pytest.approx(penalty, rel=1e-6)
     assert np.isfinite(np.asarray(s.reward)).all() and np.isfinite(np.asarray(s.data.qpos)).all()
     assert (np.asarray(s.metrics["term/nan"])[1:] == 0).all()
+
+
+def test_the_env_step_s_reward_follows_the_ramped_penalty_weights(env, lib, jitted):
+    """The same step with the penalties halved (weights are data: the same program): its
+    reward is the full step's tracking terms and termination plus half its other penalties."""
+    reset, step = jitted
+    params = env.default_params(lib)
+    dlib = lib.to_device()
+    s0 = reset(params, dlib, jax.random.PRNGKey(5))
+    action = 0.3 * jax.random.normal(jax.random.PRNGKey(6), (NUM_ENVS, 29))
+    full = step(params, dlib, s0, action)
+    half = step(params.replace(reward_weights=rewards.ramp_penalties(params.reward_weights, 0.5)),
+                dlib, s0, action)
+    m = {k: np.asarray(v) for k, v in full.metrics.items()}
+    kept = sum(m["reward/" + k] for k in rewards.TRACKING_TERMS) + m["reward/termination"]
+    ramped = sum(m["reward/" + k] for k in rewards.RAMPED_PENALTIES)
+    assert (ramped < 0).all()
+    np.testing.assert_allclose(np.asarray(half.reward), env.dt * (kept + 0.5 * ramped), rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(full.reward), env.dt * (kept + ramped), rtol=1e-4, atol=1e-7)
 
 
 def test_standing_still_on_the_reference_gives_high_tracking_reward(env, lib, jitted):

@@ -61,6 +61,7 @@ def test_resume_continues_exactly(setup, compiled, tmp_path):
         np.testing.assert_array_equal(a, b)  # bitwise
     rows = list(csv.DictReader(open(tmp_path / "resumed" / "metrics.csv")))
     assert [int(r["update"]) for r in rows] == [1, 2, 3, 4]
+    assert all(float(r["curriculum/penalty_scale"]) == 1.0 for r in rows)  # no ramp in `fast`
 
 
 def _truncate_largest(step_dir):
@@ -440,6 +441,14 @@ def test_recipe_switch_moves_only_the_fields_left_at_the_recipe(monkeypatch):
     assert cfg.update_epochs == 1                 # tiny_config's own value stays
     assert (base.vae_dtype, base.vae_recon_fraction, base.env.contacts) == ("bfloat16", 0.25, "lower_legs")
     assert (cfg.vae_dtype, cfg.vae_recon_fraction, cfg.env.contacts) == ("float32", 1.0, "whole")
+    horizon = expert.expert_config(recipe="fast_horizon")
+    assert (horizon.gamma, horizon.penalty_ramp_start, horizon.penalty_ramp_updates) == (0.99, 0.25, 200)
+    assert horizon.num_envs == 8192 and horizon.vae_dtype == "bfloat16"     # fast's other settings
+    back = horizon.copy_and_resolve_references()
+    back.recipe = "paper"
+    recipes.switch(back, horizon, overridden={"recipe"})
+    assert (back.gamma, back.penalty_ramp_start, back.penalty_ramp_updates) == (0.97, 1.0, 0)
+    assert back.num_envs == 32768 and back.lr_schedule == "constant"
     paper = expert.expert_config(recipe="paper")
     assert (paper.num_envs, paper.num_minibatches, paper.learning_rate) == (32768, 32, 3e-4)
     # the fall and get-up motions lie on the floor: the whole scene, whatever the recipe,

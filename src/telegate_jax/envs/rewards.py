@@ -179,6 +179,26 @@ def penalty_terms(robot_s: BodyState, *, action, prev_action, torque_sq, prev_jo
     }
 
 
+# penalties a ramp scales (`ramp_penalties`); the termination penalty stays whole, since it
+# is what makes staying up worth more than falling
+RAMPED_PENALTIES = tuple(k for k in PENALTY_TERMS if k != "termination")
+
+
+def penalty_ramp(update, start: float, updates: int):
+    """The penalty weights' factor at `update` (0-based): `start` rising linearly to 1 over
+    `updates` updates, 1 when `updates` <= 0. Early, an exploring policy's jerk and contact
+    penalties outweigh its tracking terms, so every step it stays up costs reward."""
+    if updates <= 0:
+        return jnp.ones((), jnp.float32)
+    frac = jnp.clip(jnp.asarray(update, jnp.float32) / updates, 0.0, 1.0)
+    return start + (1.0 - start) * frac
+
+
+def ramp_penalties(weights: RewardWeights, scale) -> RewardWeights:
+    """`weights` with every penalty but termination's multiplied by `scale`."""
+    return weights.replace(**{k: getattr(weights, k) * scale for k in RAMPED_PENALTIES})
+
+
 def combine(weights: RewardWeights, tracking: dict, penalties: dict, dt: float):
     """Weighted terms (for logging) and the total reward, scaled by dt."""
     weighted = {k: getattr(weights, k) * v for k, v in {**tracking, **penalties}.items()}

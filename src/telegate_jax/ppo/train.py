@@ -34,7 +34,7 @@ from flax import struct
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from telegate_jax.envs import curriculum
+from telegate_jax.envs import curriculum, rewards
 from telegate_jax.envs.rewards import TRACKING_TERMS as _TRACKING
 from telegate_jax.ppo import losses
 
@@ -167,6 +167,11 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
     """The per-device update; wrap with `shard_map` (see `Trainer`)."""
     T, M = cfg.unroll_length, cfg.num_minibatches
     nets = lambda: net_precision(cfg)  # noqa: E731
+    ramp_start = float(cfg.get("penalty_ramp_start", 1.0))
+    ramp_updates = int(cfg.get("penalty_ramp_updates", 0))
+    if not 0.0 <= ramp_start <= 1.0 or ramp_updates < 0:
+        raise ValueError(f"penalty_ramp_start {ramp_start!r} must lie in [0, 1] and "
+                         f"penalty_ramp_updates {ramp_updates!r} be >= 0")
     schedule = cfg.get("lr_schedule", "constant")
     if schedule not in LR_SCHEDULES:
         raise ValueError(f"lr_schedule {schedule!r}: expected one of {LR_SCHEDULES}")
@@ -199,6 +204,10 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
             ts.curriculum, jnp.asarray(library.seg_length, jnp.float32) / library.fps,
             cfg.env.curriculum_gamma, cfg.env.curriculum_beta),
             start_log_weights=env.start_log_weights(ts.curriculum, library))
+        penalty_scale = rewards.penalty_ramp(ts.update, ramp_start, ramp_updates)
+        if ramp_updates > 0:
+            env_params = env_params.replace(reward_weights=rewards.ramp_penalties(
+                env_params.reward_weights, penalty_scale))
         # named scopes label the phases in profiles (bench/profile_update.py); no runtime cost
         with jax.named_scope("rollout"):
             env_state, policy_keys, traj = rollout(env, agent, ts.params, ts.normalizer, env_params,
@@ -236,6 +245,7 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
                                      axis_name)
         metrics = {k: v.mean() for k, v in sgd_metrics.items()}
         metrics.update(_rollout_metrics(traj, cur, axis_name))
+        metrics["curriculum/penalty_scale"] = penalty_scale
         metrics.update(agent.rollout_metrics(traj, axis_name, env.dt))  # e.g. the gate's choices
         metrics = jax.lax.pmean(metrics, axis_name)
         ts = TrainState(params=params, opt_state=opt_state, normalizer=normalizer, curriculum=cur,

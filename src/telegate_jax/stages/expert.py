@@ -185,6 +185,10 @@ def expert_config(groups=("walk_run",), name="expert", recipe=recipes.DEFAULT):
     c.lr_max = 1e-2
     c.net_precision = ""                 # networks' GPU matmul precision; see ppo.train.net_precision
     c.entropy_coef = 0.01
+    # the penalties but termination's scaled from penalty_ramp_start up to the paper's
+    # weights over penalty_ramp_updates updates (0: the paper's weights from the start)
+    c.penalty_ramp_start = 1.0
+    c.penalty_ramp_updates = 0
     c.value_coef = 0.5
     c.use_vae = True
     c.recon_weight = 0.5
