@@ -187,6 +187,24 @@ def test_penalty_ramp_scales_every_penalty_but_termination_up_to_the_paper_weigh
     np.testing.assert_allclose(float(total), 0.02 * hand, rtol=1e-6)
 
 
+def test_action_rate_noise_share_is_what_the_noise_adds_to_the_penalty_by_sampling():
+    """Sampled actions mean + sigma * eps: the weighted penalty's sample mean less the share
+    is the penalty of the means, both after a noisy previous action and after the reset's
+    zeros."""
+    rng = np.random.default_rng(0)
+    n, w = 400_000, -0.5
+    sigma = rng.uniform(0.1, 0.4, robot.NUM_JOINTS)
+    mean_prev, mean = rng.normal(0, 0.2, (2, robot.NUM_JOINTS))
+    a_prev = mean_prev + sigma * rng.standard_normal((n, robot.NUM_JOINTS))
+    a = mean + sigma * rng.standard_normal((n, robot.NUM_JOINTS))
+    var_sum = float(np.sum(sigma ** 2))
+    later = w * np.mean(np.sum((a - a_prev) ** 2, -1)) - float(
+        rewards.action_rate_noise_share(w, var_sum, False))
+    first = w * np.mean(np.sum(a ** 2, -1)) - float(rewards.action_rate_noise_share(w, var_sum, True))
+    np.testing.assert_allclose(later, w * np.sum((mean - mean_prev) ** 2), rtol=0.01)
+    np.testing.assert_allclose(first, w * np.sum(mean ** 2), rtol=0.01)
+
+
 # ------------------------------------------------------------------ observations
 
 def _rot_inv(q, v):

@@ -249,6 +249,48 @@ def test_a_few_updates_raise_episode_length_and_tracking_reward(setup, compiled,
     assert not hazard[cur.failures == 0].any()
 
 
+def test_the_noise_offset_adds_back_the_action_rate_noise_share_on_each_step(setup):
+    """The same rollout (same keys, so the same actions and states) with the offset of the
+    policy's sigma^2 and with a zero one: the rewards differ by dt * 0.5 * sum(sigma^2)
+    per step, twice that where the step's previous action was sampled too, not the
+    reset's zeros: the rollout's first step and each step after an episode ended."""
+    import types
+
+    from telegate_jax.ppo import train
+
+    cfg, env, agent, lib = setup
+    T, n, lib_d = 12, 4, lib.to_device()
+    # a 3 cm body threshold ends some episodes within the rollout, so both kinds of step occur
+    env_params = env.default_params(lib).replace(body_threshold=np.float32(0.03))
+    obs0 = train_helpers.example_observation(n)
+    params = jax.jit(agent.init)(jax.random.PRNGKey(1), obs0)  # eager init: ~250 small compiles
+    params["actor"]["params"]["log_std"] = np.log(np.linspace(0.2, 0.6, 29)).astype(np.float32)
+    norm = jax.jit(lambda o: agent.update_normalizer(agent.init_normalizer(o), o))(obs0)
+    keys = jax.random.split(jax.random.PRNGKey(3), n)
+
+    @jax.jit  # one program: the reset and both rollouts
+    def run(v):
+        state = env.reset_batch(env_params, lib_d, jax.random.PRNGKey(2), n)
+        return train.rollout(env, agent, params, norm, env_params, lib_d, state, keys, T,
+                             action_var_sum=v)[2]
+
+    var_sum = float(agent.action_var_sum(params))
+    np.testing.assert_allclose(var_sum, np.sum(np.linspace(0.2, 0.6, 29) ** 2), rtol=1e-5)
+    with_offset, zero = jax.device_get(run(var_sum)), jax.device_get(run(0.0))
+    np.testing.assert_array_equal(with_offset.action, zero.action)
+    ended = zero.terminated | zero.truncated
+    first = np.concatenate([np.ones((1, n), bool), ended[:-1]], 0)
+    assert first[1:].any() and not first.all()
+    expected = env.dt * 0.5 * var_sum * np.where(first, 1.0, 2.0)
+    np.testing.assert_allclose(with_offset.reward - zero.reward, expected, rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(with_offset.metrics["reward/action_rate_noise_removed"],
+                               expected / env.dt, rtol=1e-4)
+    bad = cfg.copy_and_resolve_references()
+    bad.action_rate_noise_offset = True
+    with pytest.raises(ValueError, match="Gaussian policy"):
+        train.make_update(env, types.SimpleNamespace(), bad, None)
+
+
 def test_net_precision_reaches_the_update_s_network_dots_but_not_the_physics(monkeypatch):
     """Lowered as for a GPU, the whole training update carries the networks' algorithm on
     some dots (forwards, and their gradients) and not on the rest (MJX's physics)."""

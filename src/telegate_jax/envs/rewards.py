@@ -199,6 +199,15 @@ def ramp_penalties(weights: RewardWeights, scale) -> RewardWeights:
     return weights.replace(**{k: getattr(weights, k) * scale for k in RAMPED_PENALTIES})
 
 
+def action_rate_noise_share(weight, action_var_sum, first_step):
+    """The expected share of the weighted action-rate penalty that the exploration noise
+    alone makes (a non-positive number, before dt). With a_t = mean_t + sigma * eps_t,
+    E|a_t - a_{t-1}|^2 = |mean_t - mean_{t-1}|^2 + 2 * sum(sigma^2): each of the two
+    actions brings its noise. On an episode's first step the previous action is the
+    reset's zeros, which bring none. `action_var_sum`: sum(sigma^2) over the joints."""
+    return weight * action_var_sum * jnp.where(first_step, 1.0, 2.0)
+
+
 def combine(weights: RewardWeights, tracking: dict, penalties: dict, dt: float):
     """Weighted terms (for logging) and the total reward, scaled by dt."""
     weighted = {k: getattr(weights, k) * v for k, v in {**tracking, **penalties}.items()}

@@ -121,8 +121,11 @@ def net_precision(cfg, backend: str | None = None):
 
 
 def rollout(env, agent, params, norm, env_params, library, env_state, policy_keys, length,
-            nets=contextlib.nullcontext):
-    """`nets`: a context factory the agent's forwards are traced under (see net_precision)."""
+            nets=contextlib.nullcontext, action_var_sum=None):
+    """`nets`: a context factory the agent's forwards are traced under (see net_precision).
+    `action_var_sum` (the policy's sum of sigma^2, or None): add back to each step's reward
+    the action-rate penalty's expected share of the exploration noise
+    (`rewards.action_rate_noise_share`), logged as `reward/action_rate_noise_removed`."""
     def step(carry, _):
         state, keys = carry
         keys, k_act = _split_per_env(keys)
@@ -134,11 +137,17 @@ def rollout(env, agent, params, norm, env_params, library, env_state, policy_key
         with nets():
             value = agent.value(params, norm, state.obs.critic)
             bootstrap = agent.value(params, norm, nxt.final_critic)
+        reward, metrics = nxt.reward, nxt.metrics
+        if action_var_sum is not None:
+            noise = rewards.action_rate_noise_share(env_params.reward_weights.action_rate,
+                                                    action_var_sum, state.step_count == 0)
+            reward = reward - env.dt * noise
+            metrics = {**metrics, "reward/action_rate_noise_removed": -noise}
         tr = Transition(obs=state.obs, extras=extras, action=action, logp=logp,
-                        reward=nxt.reward, terminated=nxt.terminated, truncated=nxt.truncated,
+                        reward=reward, terminated=nxt.terminated, truncated=nxt.truncated,
                         value=value, bootstrap=bootstrap, segment=state.segment,
                         local_frame=state.frame + 1 - library.seg_start[state.segment],
-                        metrics=nxt.metrics)
+                        metrics=metrics)
         return (nxt, keys), tr
 
     (env_state, policy_keys), traj = jax.lax.scan(step, (env_state, policy_keys), None, length=length)
@@ -172,6 +181,13 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
     if not 0.0 <= ramp_start <= 1.0 or ramp_updates < 0:
         raise ValueError(f"penalty_ramp_start {ramp_start!r} must lie in [0, 1] and "
                          f"penalty_ramp_updates {ramp_updates!r} be >= 0")
+    # the action-rate penalty's exploration-noise share is a cost per step alive that the
+    # deployed (deterministic) policy never pays; removing it keeps that policy's expected
+    # penalty and stops it lowering the value of staying up (docs/design.md, PPO)
+    noise_offset = bool(cfg.get("action_rate_noise_offset", False))
+    if noise_offset and not hasattr(agent, "action_var_sum"):
+        raise ValueError(f"action_rate_noise_offset needs a Gaussian policy; "
+                         f"{type(agent).__name__} has no action_var_sum")
     schedule = cfg.get("lr_schedule", "constant")
     if schedule not in LR_SCHEDULES:
         raise ValueError(f"lr_schedule {schedule!r}: expected one of {LR_SCHEDULES}")
@@ -209,9 +225,11 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
             env_params = env_params.replace(reward_weights=rewards.ramp_penalties(
                 env_params.reward_weights, penalty_scale))
         # named scopes label the phases in profiles (bench/profile_update.py); no runtime cost
+        action_var_sum = agent.action_var_sum(ts.params) if noise_offset else None
         with jax.named_scope("rollout"):
             env_state, policy_keys, traj = rollout(env, agent, ts.params, ts.normalizer, env_params,
-                                                   library, ts.env_state, ts.policy_keys, T, nets)
+                                                   library, ts.env_state, ts.policy_keys, T, nets,
+                                                   action_var_sum)
         with jax.named_scope("gae"):
             adv, returns = losses.compute_gae(traj.reward, traj.value, traj.bootstrap,
                                               traj.terminated, traj.truncated, cfg.gamma, cfg.gae_lambda)

@@ -130,6 +130,11 @@ class ExpertAgent:
         action = mean + jnp.exp(log_std) * jax.random.normal(k_act, mean.shape)
         return action, {"eps": eps}, losses.gaussian_log_prob(action, mean, log_std)
 
+    @staticmethod
+    def action_var_sum(params):
+        """sum(sigma^2) over the joints of the sampling noise (state-independent)."""
+        return jnp.sum(jnp.exp(2.0 * params["actor"]["params"]["log_std"]))
+
     def deterministic(self, params, norm, obs: Observation):
         batch = obs.proprio.shape[:-1]
         mean, *_ = self._forward(params, norm, obs, jnp.zeros(batch + (vae_lib.LATENT_DIM,)))
@@ -189,6 +194,10 @@ def expert_config(groups=("walk_run",), name="expert", recipe=recipes.DEFAULT):
     # weights over penalty_ramp_updates updates (0: the paper's weights from the start)
     c.penalty_ramp_start = 1.0
     c.penalty_ramp_updates = 0
+    # True: the action-rate penalty's expected exploration-noise share (2 * 0.5 * sum sigma^2
+    # a step) added back to each step's reward; the deployed policy's expected penalty stays
+    # (ppo.train.rollout, rewards.action_rate_noise_share). Off: the paper's reward
+    c.action_rate_noise_offset = False
     c.value_coef = 0.5
     c.use_vae = True
     c.recon_weight = 0.5
