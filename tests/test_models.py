@@ -210,3 +210,32 @@ def test_run_speed_bench_bins_every_run_once(capsys, tmp_path):
         assert rows["0-2.4"]["clips"] == sum(s < 2.4 for s in speeds)
     assert all(0 < c["body_mm"] < 500 for c in result["clips"])
     assert "| all |" in capsys.readouterr().out
+
+
+def test_failure_demand_sees_a_floating_reference_and_counts_steps_at_the_bound():
+    """bench/failure_demand.py: a standing, swaying reference asks for no torque beyond the
+    motors and almost no base wrench the soles cannot supply; the same reference lifted
+    0.3 m off the floor asks the base for its whole weight. Residuals at 0.95 alpha in the
+    last 0.5 s of a failed episode are at the bound there, and only there."""
+    import train_helpers
+    from conftest import bench_module
+
+    from telegate_jax.motion import kinematics, library
+
+    module = bench_module("failure_demand")
+    stand = train_helpers.sway_clip(2.0, "stand")
+    lifted = kinematics.make_clip("float", stand.root_pos + np.array([0.0, 0.0, 0.3]), stand.root_quat,
+                                  stand.joint_pos, stand.fps, category="walk")
+    demand = module.segment_demand(library.build_library([stand, lifted]), alpha=1.0)
+    assert demand["over_torque"].tolist() == [0.0, 0.0]
+    assert demand["base_force_p95"][0] < 0.05
+    np.testing.assert_allclose(demand["base_force_p95"][1], 1.0, atol=0.05)
+
+    calm = np.zeros((100, robot.NUM_JOINTS))
+    failing = np.zeros((60, robot.NUM_JOINTS))
+    failing[-10:, 4] = -0.95
+    shares = module.bound_shares([calm, failing], [None, 59], alpha=1.0)
+    assert shares["failures"] == 1 and shares["steps"] == 160
+    np.testing.assert_allclose(shares["all"]["at_bound"][4], 10 / 160)
+    np.testing.assert_allclose(shares["pre_failure"]["at_bound"][4], 10 / 26)
+    assert shares["pre_failure"]["at_bound"][np.arange(robot.NUM_JOINTS) != 4].max() == 0.0
