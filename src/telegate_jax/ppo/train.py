@@ -224,8 +224,8 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
         if ramp_updates > 0:
             env_params = env_params.replace(reward_weights=rewards.ramp_penalties(
                 env_params.reward_weights, penalty_scale))
-        # named scopes label the phases in profiles (bench/profile_update.py); no runtime cost
         action_var_sum = agent.action_var_sum(ts.params) if noise_offset else None
+        # named scopes label the phases in profiles (bench/profile_update.py); no runtime cost
         with jax.named_scope("rollout"):
             env_state, policy_keys, traj = rollout(env, agent, ts.params, ts.normalizer, env_params,
                                                    library, ts.env_state, ts.policy_keys, T, nets,
