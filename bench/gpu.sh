@@ -29,7 +29,10 @@
 #                             TRAIN_ARGS_A and runs/ab_b with TRAIN_ARGS_B (each at about
 #                             half speed, so this compares learning per update, not speed),
 #                             until DEADLINE_S; resumed on a warm machine like track; returns
-#                             both logs and metrics and one learning-curve PNG of the two
+#                             both logs and metrics and one learning-curve PNG of the two.
+#                             INIT_FROM=DIR: both start from that portable checkpoint (e.g.
+#                             an earlier call's runs/NAME/portable on this machine), so the
+#                             two compare from one matched mid-training state
 #   bench/gpu.sh multitrack   one training per GPU of the machine, side by side, so a multi-
 #                             GPU kind answers several questions for the device time of one:
 #                             JOBS is a ';'-separated list of "NAME CONFIG [train flags]"
@@ -163,7 +166,8 @@ print("first update %.1f s; setup %s; %.2f min" % (s["first_update_s"], {k: roun
     for v in a b; do
       run=$PWD/runs/ab_$v
       args=TRAIN_ARGS_$(echo $v | tr a-z A-Z)
-      resume=; ls "$run"/checkpoints/* >/dev/null 2>&1 && resume=--resume
+      resume=${INIT_FROM:+--init_from $INIT_FROM}
+      ls "$run"/checkpoints/* >/dev/null 2>&1 && resume=--resume
       mkdir -p "$run"
       stamp "ab_$v: ${!args:-(the config as it is)} $resume"
       (timeout -s INT "${DEADLINE_S:-500}" python -m telegate_jax.train \
