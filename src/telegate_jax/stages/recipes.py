@@ -23,22 +23,26 @@ BeyondMimic (README, "Training recipes", has the measurements):
 The vae_dtype, vae_recon_fraction and contacts rows together: 1.54x the training rate on
 dance_fight (H200) and the same curve per env step.
 
-`fast_horizon` (experiments/dance_fight.py's) is `fast` with two more changes:
+`fast_horizon` (experiments/dance_fight.py's) is `fast` with three more changes:
 
 | setting | paper, fast | fast_horizon | why |
 |---|---|---|---|
 | gamma | 0.97 | 0.99 | a 2 s horizon instead of 0.66 s: a fall is seen coming |
 | penalty_ramp_* | 1.0, 0 | 0.25, 200 | penalties but termination's: 1/4 to whole by update 200 |
+| action_rate_noise_offset | False | True | the penalty's share of the sampling noise added back |
 
 Early on, an exploring policy's action-rate, foot and smoothness penalties outweigh its
 tracking terms, so with the whole penalties every step it stays up loses reward; the ramp
 keeps staying up worth it while it learns to. On dance_fight the two together gave twice
 the SR per update up to update 200 (19.9 against 9.6 %) and 52 against 47 % at update 500,
 with a tracked-body error that stopped falling at 5.1 cm (fast: 4.7 cm and falling), one
-seed each (bench/README.md §1). Not measured on the other groups, so `fast` stays the
-default. `expert_config` keeps the whole scene for a config whose groups
-include fall_getup, whose motions lie on the floor (the evaluation always judges in the
-whole scene).
+seed each (bench/README.md §1). The noise share is a cost per step alive that the
+deployed, deterministic policy never pays (~2.3 of the ~4.9 per step of penalties); added
+back, SR at 20 minutes of an H100 went from 52-53 % to 60 % and at 28 minutes to 76 %
+(65 % at 27), at a ~5 mm larger E_mpjpe for the same SR. Not measured on the other
+groups, so `fast` stays the default. `expert_config` keeps the whole scene for a config
+whose groups include fall_getup, whose motions lie on the floor (the evaluation always
+judges in the whole scene).
 
 A config records its recipe in `recipe`. `--config.recipe=paper` on the training CLI
 switches every field of this table that neither the config file nor the command line
@@ -52,17 +56,20 @@ RECIPES = {
               "learning_rate": 3e-4, "lr_schedule": "constant", "net_precision": "",
               "env.profile": "default", "env.start_frame": "first", "env.solver_ls_iterations": 0,
               "vae_dtype": "float32", "vae_recon_fraction": 1.0, "env.contacts": "whole",
-              "gamma": 0.97, "penalty_ramp_start": 1.0, "penalty_ramp_updates": 0},
+              "gamma": 0.97, "penalty_ramp_start": 1.0, "penalty_ramp_updates": 0,
+              "action_rate_noise_offset": False},
     "fast": {"num_envs": 8192, "unroll_length": 24, "update_epochs": 5, "num_minibatches": 4,
              "learning_rate": 1e-3, "lr_schedule": "adaptive_kl", "net_precision": "tensorfloat32",
              "env.profile": "fast", "env.start_frame": "uniform", "env.solver_ls_iterations": 6,
              "vae_dtype": "bfloat16", "vae_recon_fraction": 0.25, "env.contacts": "lower_legs",
-             "gamma": 0.97, "penalty_ramp_start": 1.0, "penalty_ramp_updates": 0},
+             "gamma": 0.97, "penalty_ramp_start": 1.0, "penalty_ramp_updates": 0,
+             "action_rate_noise_offset": False},
 }
-# `fast` with a 2 s horizon and the penalties ramped in: more SR a minute on dance_fight in
-# its first 20 minutes, at a larger tracking error (the table's last two rows)
+# `fast` with a 2 s horizon, the penalties ramped in and the action-rate penalty's noise
+# share added back: more SR a minute on dance_fight in its first 20 minutes, at a larger
+# tracking error (the table's last three rows)
 RECIPES["fast_horizon"] = {**RECIPES["fast"], "gamma": 0.99, "penalty_ramp_start": 0.25,
-                           "penalty_ramp_updates": 200}
+                           "penalty_ramp_updates": 200, "action_rate_noise_offset": True}
 DEFAULT = "fast"
 
 
