@@ -8,7 +8,7 @@ from __future__ import annotations
 import flax.linen as nn
 import jax.numpy as jnp
 
-from telegate_jax.nets.policy import HIDDEN, MLP
+from telegate_jax.nets.policy import HIDDEN, MLP, with_log_std
 
 
 class MoEActor(nn.Module):
@@ -23,7 +23,4 @@ class MoEActor(nn.Module):
         weights = nn.softmax(MLP(self.hidden, self.num_experts, out_scale=0.01, name="router")(x))
         heads = jnp.stack([jnp.tanh(MLP(self.hidden, self.action_dim, out_scale=0.01,
                                         name=f"head{k}")(x)) for k in range(self.num_experts)], -2)
-        mean = jnp.einsum("...k,...kj->...j", weights, heads)
-        log_std = self.param("log_std", nn.initializers.constant(jnp.log(self.init_std)),
-                             (self.action_dim,))
-        return mean, jnp.broadcast_to(log_std, mean.shape)
+        return with_log_std(self, jnp.einsum("...k,...kj->...j", weights, heads), self.init_std)

@@ -29,6 +29,13 @@ class MLP(nn.Module):
         return nn.Dense(self.out_dim, kernel_init=init)(x)
 
 
+def with_log_std(module: nn.Module, mean, init_std: float):
+    """(mean, log std): the module's state-independent `log_std` parameter, initialised at
+    log(init_std), broadcast to the mean's shape (shared by every Gaussian actor)."""
+    log_std = module.param("log_std", nn.initializers.constant(jnp.log(init_std)), (mean.shape[-1],))
+    return mean, jnp.broadcast_to(log_std, mean.shape)
+
+
 class Actor(nn.Module):
     action_dim: int = 29
     init_std: float = 0.3
@@ -38,9 +45,7 @@ class Actor(nn.Module):
     def __call__(self, proprio, ref, z):
         x = jnp.concatenate([proprio, ref, z], axis=-1)
         mean = jnp.tanh(MLP(self.hidden, self.action_dim, out_scale=0.01)(x))
-        log_std = self.param("log_std", nn.initializers.constant(jnp.log(self.init_std)),
-                             (self.action_dim,))
-        return mean, jnp.broadcast_to(log_std, mean.shape)
+        return with_log_std(self, mean, self.init_std)
 
 
 class Critic(nn.Module):
