@@ -1,6 +1,7 @@
-"""The shipped walk_run expert (models/walk_run): it loads with numpy alone and tracks a
-synthetic walking clip it never saw in the numpy teleop loop; the loop says when a robot
-fails by the env's termination rule."""
+"""The shipped experts (models/walk_run, models/dance_fight): they load with numpy alone
+and track synthetic clips they never saw in the numpy teleop loop (the dance expert also a
+real G1 Moves clip, where the clips are found); the loop says when a robot fails by the
+env's termination rule."""
 
 import json
 from pathlib import Path
@@ -13,16 +14,22 @@ from telegate_jax.motion import formats
 from telegate_jax.motion.synth import generate_library
 from telegate_jax.teleop import loop, source
 
-MODEL = Path(__file__).resolve().parents[1] / "models" / "walk_run"
+MODELS = Path(__file__).resolve().parents[1] / "models"
+MODEL = MODELS / "walk_run"
+DANCE_MODEL = MODELS / "dance_fight"
 SECONDS = 5.0
 
 
 @pytest.fixture(scope="module")
 def walk_clip(tmp_path_factory):
     """A synthetic walk of another seed than the training library's (seed 0)."""
-    folder = tmp_path_factory.mktemp("walk7")
-    generate_library(folder, minutes=0.2, seed=7, categories=["walk"], workers=1)
-    clip = formats.load_clip(sorted(folder.glob("walk_*.npz"))[0])
+    return _synthetic_clip(tmp_path_factory, "walk")
+
+
+def _synthetic_clip(tmp_path_factory, category):
+    folder = tmp_path_factory.mktemp(f"{category}7")
+    generate_library(folder, minutes=0.2, seed=7, categories=[category], workers=1)
+    clip = formats.load_clip(sorted(folder.glob(f"{category}_*.npz"))[0])
     assert clip.joint_pos.shape[0] / clip.fps >= SECONDS
     return clip
 
@@ -32,13 +39,15 @@ def _replay(policy, clip, seconds=SECONDS):
     return loop.TeleopLoop(policy, src, loop.LoopConfig(duration=seconds, live_every=0.0)).run()
 
 
-def test_the_shipped_export_describes_itself():
-    meta = json.loads((MODEL / deploy.JSON_NAME).read_text())
-    assert meta["kind"] == "expert" and meta["expert_groups"] == ["walk_run"]
+@pytest.mark.parametrize("group", ["walk_run", "dance_fight"])
+def test_the_shipped_export_describes_itself(group):
+    model = MODELS / group
+    meta = json.loads((model / deploy.JSON_NAME).read_text())
+    assert meta["kind"] == "expert" and meta["expert_groups"] == [group]
     assert meta["termination"]["body_threshold"] == 0.5 and meta["termination"]["shoulder_threshold"] == 0.3
-    assert (MODEL / deploy.NPZ_NAME).stat().st_size < 20e6
+    assert (model / deploy.NPZ_NAME).stat().st_size < 20e6
     for name in ("table.md", "learning_curve.png", "README.md"):
-        assert (MODEL / name).is_file(), name
+        assert (model / name).is_file(), name
 
 
 def test_the_shipped_walk_run_expert_tracks_a_walk_in_the_numpy_teleop_loop(walk_clip):
@@ -59,6 +68,24 @@ def test_the_shipped_walk_run_expert_tracks_a_walk_in_the_numpy_teleop_loop(walk
     assert per_body["pelvis"] < 1e-3
     assert np.mean(list(per_body.values())) == pytest.approx(tracking["body_pos_mm"]["mean"], rel=1e-4)
     assert "worst bodies" in loop.format_report(report)
+
+
+def _assert_tracks(report, max_mean_mm=60.0):
+    tracking = report["tracking"]
+    assert tracking["failed_at_s"] is None, tracking
+    assert tracking["ticks"] >= int(SECONDS * 50) - 2
+    assert tracking["body_pos_mm"]["mean"] < max_mean_mm, tracking
+    assert report["nonfinite_actions"] == 0
+
+
+def test_the_shipped_dance_fight_expert_dances_a_synthetic_dance(tmp_path_factory):
+    _assert_tracks(_replay(deploy.load_policy(DANCE_MODEL), _synthetic_clip(tmp_path_factory, "dance")))
+
+
+def test_the_shipped_dance_fight_expert_dances_a_g1_moves_clip(g1_moves):
+    """A karate clip the expert trained on, from the dataset's own CSV (60 fps)."""
+    clip = formats.load_clip(g1_moves / "csv" / "M_ShortMove14.csv", fps=60.0)
+    _assert_tracks(_replay(deploy.load_policy(DANCE_MODEL), clip))
 
 
 def test_the_loop_reports_when_the_robot_fails(walk_clip):
