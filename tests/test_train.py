@@ -486,12 +486,13 @@ def test_recipe_switch_moves_only_the_fields_left_at_the_recipe(monkeypatch):
     horizon = expert.expert_config(recipe="fast_horizon")
     assert (horizon.gamma, horizon.penalty_ramp_start, horizon.penalty_ramp_updates) == (0.99, 0.25, 200)
     assert horizon.action_rate_noise_offset and not base.action_rate_noise_offset
+    assert (horizon.update_epochs, recipes.RECIPES["fast"]["update_epochs"]) == (3, 5)
     assert horizon.num_envs == 8192 and horizon.vae_dtype == "bfloat16"     # fast's other settings
     back = horizon.copy_and_resolve_references()
     back.recipe = "paper"
     recipes.switch(back, horizon, overridden={"recipe"})
     assert (back.gamma, back.penalty_ramp_start, back.penalty_ramp_updates) == (0.97, 1.0, 0)
-    assert not back.action_rate_noise_offset
+    assert not back.action_rate_noise_offset and back.update_epochs == 4
     assert back.num_envs == 32768 and back.lr_schedule == "constant"
     paper = expert.expert_config(recipe="paper")
     assert (paper.num_envs, paper.num_minibatches, paper.learning_rate) == (32768, 32, 3e-4)

@@ -23,13 +23,14 @@ BeyondMimic (README, "Training recipes", has the measurements):
 The vae_dtype, vae_recon_fraction and contacts rows together: 1.54x the training rate on
 dance_fight (H200) and the same curve per env step.
 
-`fast_horizon` (experiments/dance_fight.py's) is `fast` with three more changes:
+`fast_horizon` (experiments/dance_fight.py's) is `fast` with four more changes:
 
 | setting | paper, fast | fast_horizon | why |
 |---|---|---|---|
 | gamma | 0.97 | 0.99 | a 2 s horizon instead of 0.66 s: a fall is seen coming |
 | penalty_ramp_* | 1.0, 0 | 0.25, 200 | penalties but termination's: 1/4 to whole by update 200 |
 | action_rate_noise_offset | False | True | the penalty's share of the sampling noise added back |
+| update_epochs | 5 (paper 4) | 3 | the KL target, not the epochs, sets each update's step |
 
 Early on, an exploring policy's action-rate, foot and smoothness penalties outweigh its
 tracking terms, so with the whole penalties every step it stays up loses reward; the ramp
@@ -39,10 +40,13 @@ with a tracked-body error that stopped falling at 5.1 cm (fast: 4.7 cm and falli
 seed each (bench/README.md §1). The noise share is a cost per step alive that the
 deployed, deterministic policy never pays (~2.3 of the ~4.9 per step of penalties); added
 back, SR at 20 minutes of an H100 went from 52-53 % to 60 % and at 28 minutes to 76 %
-(65 % at 27), at a ~5 mm larger E_mpjpe for the same SR. Not measured on the other
-groups, so `fast` stays the default. `expert_config` keeps the whole scene for a config
-whose groups include fall_getup, whose motions lie on the floor (the evaluation always
-judges in the whole scene).
+(65 % at 27), at a ~5 mm larger E_mpjpe for the same SR. With the adaptive-KL schedule
+holding each update's KL at its target, 3 epochs learned as much per update as 5 (the
+learning rate settling ~2x higher) in 1.57 s an update instead of 1.85: SR 63 % at 20.7
+minutes (5 epochs: 60 % at 20.6) and 75 % at 22.9 (69 % at 23.9), with a tracked-body
+error 3 mm larger. Not measured on the other groups, so `fast` stays the default.
+`expert_config` keeps the whole scene for a config whose groups include fall_getup, whose
+motions lie on the floor (the evaluation always judges in the whole scene).
 
 A config records its recipe in `recipe`. `--config.recipe=paper` on the training CLI
 switches every field of this table that neither the config file nor the command line
@@ -65,11 +69,12 @@ RECIPES = {
              "gamma": 0.97, "penalty_ramp_start": 1.0, "penalty_ramp_updates": 0,
              "action_rate_noise_offset": False},
 }
-# `fast` with a 2 s horizon, the penalties ramped in and the action-rate penalty's noise
-# share added back: more SR a minute on dance_fight in its first 20 minutes, at a larger
-# tracking error (the table's last three rows)
+# `fast` with a 2 s horizon, the penalties ramped in, the action-rate penalty's noise
+# share added back and 3 epochs: more SR a minute on dance_fight in its first 20 minutes,
+# at a larger tracking error (the second table)
 RECIPES["fast_horizon"] = {**RECIPES["fast"], "gamma": 0.99, "penalty_ramp_start": 0.25,
-                           "penalty_ramp_updates": 200, "action_rate_noise_offset": True}
+                           "penalty_ramp_updates": 200, "action_rate_noise_offset": True,
+                           "update_epochs": 3}
 DEFAULT = "fast"
 
 
