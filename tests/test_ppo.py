@@ -280,13 +280,16 @@ def test_train_rate_benchmark_reports_physics_env_and_training_from_one_process(
     assert r["env_share_of_update_s"] + r["networks_share_of_update_s"] == pytest.approx(r["update_s"])
     # the physics runs the env's own model: the default recipe's lower legs' contacts, not
     # the whole scene's, so the training / env / physics rates compare like for like
+    from mujoco import mjx
+
     from telegate_jax.envs import bench
     from telegate_jax.envs.tracking import TrackingEnv
     from telegate_jax.stages.expert import expert_config
 
     env = TrackingEnv(expert_config().env)
     assert r["contacts"] == env.config.contacts == "lower_legs"
-    whole = bench.bench_physics(bench.scene_model("fast"), 2, 1, 1)[2]
+    # MJX allocates a static contact count per model: the whole scene's without a compile
+    whole = int(np.asarray(mjx.make_data(bench.scene_model("fast"))._impl.ncon).reshape(-1)[0])
     assert r["ncon"] == int(np.asarray(env.template._impl.ncon).reshape(-1)[0]) < whole
     # --training-only (bench/gpu.sh xlaflags): the updates alone, the first one's compile timed
     only = tmp_path / "only.json"
