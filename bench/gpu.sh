@@ -147,7 +147,8 @@ case "${1:-}" in
     tail -3 "$OUT/train.log"
     # the startup's figures, which a PORTABLE call does not return in summary.json
     python -c 'import json, sys; s = json.load(open(sys.argv[1]))
-print("first update %.1f s; setup %s; %.2f min" % (s["first_update_s"], {k: round(v, 1) for k, v in s["setup_s"].items()}, s["wall_min"]))' \
+r = lambda d: {k: round(v, 1) for k, v in d.items() if v is not None}
+print("first update %.1f s %s; setup %s; %.2f min" % (s["first_update_s"], r(s.get("first_update_parts", {})), r(s["setup_s"]), s["wall_min"]))' \
         "$RUN/summary.json" 2>/dev/null
     python -m telegate_jax.plots learning-curve "$RUN" --out "$OUT/learning_curve.png"
     if [ -n "${PORTABLE:-}" ]; then

@@ -84,6 +84,11 @@ def test_the_update_compiled_ahead_beside_the_setup_trains_the_same_bits(setup, 
     half.num_updates = 2
     first, _ = runner.run(half, env, agent, lib, tmp_path / "ahead", quiet=True)
     assert "ahead_s" in first["setup_s"]   # the thread's path, not the lazy one
+    # the first update's time split: what it waited for the thread, and its own run
+    parts = first["first_update_parts"]
+    assert parts["lower_s"] > 0 and parts["compile_s"] > 0 and parts["run_s"] > 0
+    assert 0 <= parts["waited_s"] <= parts["lower_s"] + parts["compile_s"]
+    assert parts["waited_s"] + parts["run_s"] == pytest.approx(first["first_update_s"])
     _, resumed = runner.run(ahead, env, agent, lib, tmp_path / "ahead", resume=True, quiet=True)
     assert int(resumed.update) == cfg.num_updates
     for a, b in zip(_leaves(lazy), _leaves(resumed), strict=True):

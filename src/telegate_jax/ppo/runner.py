@@ -117,10 +117,17 @@ class AheadCompile:
     def __init__(self, update_fn, ts_shapes, env_params, library):
         self._executable = None
         self._error = None
+        # where the first update's time goes (`parts`): tracing and lowering, XLA's compile
+        # (autotuning included), and how long the first call waited for them
+        self.lower_s = self.compile_s = self.waited_s = None
 
         def build():
+            t0 = time.monotonic()
             try:
-                self._executable = update_fn.lower(ts_shapes, env_params, library).compile()
+                lowered = update_fn.lower(ts_shapes, env_params, library)
+                self.lower_s = time.monotonic() - t0
+                self._executable = lowered.compile()
+                self.compile_s = time.monotonic() - t0 - self.lower_s
             except Exception as exc:  # noqa: BLE001 - re-raised by the first call
                 self._error = exc
 
@@ -139,8 +146,20 @@ class AheadCompile:
             raise self._error
 
     def __call__(self, ts, env_params, library):
+        t0 = time.monotonic()
         self.wait()
+        if self.waited_s is None:
+            self.waited_s = time.monotonic() - t0
         return self._executable(ts, env_params, library)
+
+    def parts(self, first_update_s):
+        """The first update's seconds split: `lower_s` and `compile_s` (in the thread,
+        from the setup on), `waited_s` (of the first update, for them) and `run_s` (the
+        rest: the first run, its transfers and the metrics' fetch)."""
+        out = {"lower_s": self.lower_s, "compile_s": self.compile_s, "waited_s": self.waited_s}
+        if self.waited_s is not None:
+            out["run_s"] = first_update_s - self.waited_s
+        return out
 
 
 @jax.jit
@@ -346,6 +365,7 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
     # evaluate and export read a portable checkpoint brought from another machine
     last_saved = None if init_from else start_update
     compile_s = None
+    first_parts = {}
     steady_s = 0.0
     eval_s = 0.0
     metrics = {}
@@ -377,6 +397,8 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
             dt = time.monotonic() - t0
             if compile_s is None:
                 compile_s = dt
+                if ahead is not None:
+                    first_parts = ahead.parts(dt)
                 if eval_every:
                     # the evaluation compiles in a thread from here on, while the GPU runs
                     # the next updates; started before, its tracing (which holds the GIL)
@@ -428,7 +450,7 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
     summary = {"updates": int(ts.update), "peak_device_bytes": peak,
                "env_steps": int(ts.update) * steps_per_update,
                "interrupted": stop["flag"], "first_update_s": compile_s,
-               "setup_s": setup,
+               "first_update_parts": first_parts, "setup_s": setup,
                "wall_s": time.monotonic() - t_start, "wall_min": wall_min(), "eval_s": eval_s,
                "run_dir": str(run_dir),
                "checkpoint": str(checkpointer.directory / str(int(ts.update))),
