@@ -81,14 +81,16 @@ def measure(cfg, library, updates: int, log=print, training_only=False) -> dict:
     per_update = sum(update_s) / len(update_s)
     samples = n * steps
     out.update(training=samples / per_update, update_s=per_update, first_update_s=summary["first_update_s"],
+               first_update_parts=summary.get("first_update_parts", {}),
                wall_s=time.perf_counter() - t0, peak_device_bytes=summary["peak_device_bytes"])
     if not training_only:
         out["training_over_env"] = out["training"] / out["env"]
         out["training_over_physics"] = out["training"] / out["physics"]
         out["env_share_of_update_s"] = samples / out["env"]
         out["networks_share_of_update_s"] = per_update - out["env_share_of_update_s"]
+    parts = ", ".join(f"{k[:-2]} {v:.1f} s" for k, v in out["first_update_parts"].items() if v is not None)
     log(f"  training {out['training']:,.0f} env steps/s ({per_update:.2f} s per update of {samples:,} "
-        f"steps; first update {out['first_update_s']:.1f} s)")
+        f"steps; first update {out['first_update_s']:.1f} s: {parts})")
     return out
 
 

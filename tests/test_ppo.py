@@ -300,6 +300,7 @@ def test_train_rate_benchmark_reports_physics_env_and_training_from_one_process(
     r = json.loads(only.read_text())
     assert "physics" not in r and "env" not in r
     assert r["training"] > 0 and r["first_update_s"] > 0
+    assert r["first_update_parts"]["compile_s"] > 0   # the update compiled ahead, timed apart
 
 
 def test_profile_update_attributes_device_time_to_phases_and_parts(tmp_path):
