@@ -1,7 +1,7 @@
 """Expert for the dance_fight group (dance and martial arts clips), `fast_horizon` recipe.
 
 `fast_horizon` is the default `fast` recipe with gamma 0.99, the penalties ramped in over
-200 updates, the action-rate penalty's noise share added back and 3 epochs an update
+200 updates, the action-rate penalty's noise share added back and 2 epochs an update
 (stages/recipes.py): on these clips, more SR in its first 20 minutes than `fast`
 (bench/README.md §1), at a larger tracking error. `--config.recipe=fast` or `=paper` switch back.
 

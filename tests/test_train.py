@@ -89,6 +89,9 @@ def test_the_update_compiled_ahead_beside_the_setup_trains_the_same_bits(setup, 
     assert parts["lower_s"] > 0 and parts["compile_s"] > 0 and parts["run_s"] > 0
     assert 0 <= parts["waited_s"] <= parts["lower_s"] + parts["compile_s"]
     assert parts["waited_s"] + parts["run_s"] == pytest.approx(first["first_update_s"])
+    line = runner.first_update_line(first["first_update_s"], parts)   # the console's
+    assert f"XLA {parts['compile_s']:.0f} s" in line and f"{parts['run_s']:.0f} s its run" in line
+    assert runner.first_update_line(12.3, {}) == "first update 12 s (compile and first run)"
     _, resumed = runner.run(ahead, env, agent, lib, tmp_path / "ahead", resume=True, quiet=True)
     assert int(resumed.update) == cfg.num_updates
     for a, b in zip(_leaves(lazy), _leaves(resumed), strict=True):
@@ -491,7 +494,7 @@ def test_recipe_switch_moves_only_the_fields_left_at_the_recipe(monkeypatch):
     horizon = expert.expert_config(recipe="fast_horizon")
     assert (horizon.gamma, horizon.penalty_ramp_start, horizon.penalty_ramp_updates) == (0.99, 0.25, 200)
     assert horizon.action_rate_noise_offset and not base.action_rate_noise_offset
-    assert (horizon.update_epochs, recipes.RECIPES["fast"]["update_epochs"]) == (3, 5)
+    assert (horizon.update_epochs, recipes.RECIPES["fast"]["update_epochs"]) == (2, 5)
     assert horizon.num_envs == 8192 and horizon.vae_dtype == "bfloat16"     # fast's other settings
     back = horizon.copy_and_resolve_references()
     back.recipe = "paper"

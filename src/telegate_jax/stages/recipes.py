@@ -30,7 +30,7 @@ dance_fight (H200) and the same curve per env step.
 | gamma | 0.97 | 0.99 | a 2 s horizon instead of 0.66 s: a fall is seen coming |
 | penalty_ramp_* | 1.0, 0 | 0.25, 200 | penalties but termination's: 1/4 to whole by update 200 |
 | action_rate_noise_offset | False | True | the penalty's share of the sampling noise added back |
-| update_epochs | 5 (paper 4) | 3 | the KL target, not the epochs, sets each update's step |
+| update_epochs | 5 (paper 4) | 2 | the KL target, not the epochs, sets each update's step |
 
 Early on, an exploring policy's action-rate, foot and smoothness penalties outweigh its
 tracking terms, so with the whole penalties every step it stays up loses reward; the ramp
@@ -44,7 +44,12 @@ back, SR at 20 minutes of an H100 went from 52-53 % to 60 % and at 28 minutes to
 holding each update's KL at its target, 3 epochs learned as much per update as 5 (the
 learning rate settling ~2x higher) in 1.57 s an update instead of 1.85: SR 63 % at 20.7
 minutes (5 epochs: 60 % at 20.6) and 75 % at 22.9 (69 % at 23.9), with a tracked-body
-error 3 mm larger. Not measured on the other groups, so `fast` stays the default.
+error 3 mm larger. 2 epochs then learned more per update than 3 (SR 61.8 against 51.7 % at
+update 400, 38.2 against 28.4 % at update 200; the learning rate settling ~1.2x higher, the
+KL at 0.0105 against 0.013) for ~6 % less time an update, with the same tracked-body
+error; a KL target of 0.02 instead drove the learning rate to its 1e-2 ceiling and
+learned almost nothing (7 % at update 400). Not measured on the other groups, so `fast`
+stays the default.
 `expert_config` keeps the whole scene for a config whose groups include fall_getup, whose
 motions lie on the floor (the evaluation always judges in the whole scene).
 
@@ -70,11 +75,11 @@ RECIPES = {
              "action_rate_noise_offset": False},
 }
 # `fast` with a 2 s horizon, the penalties ramped in, the action-rate penalty's noise
-# share added back and 3 epochs: more SR a minute on dance_fight in its first 20 minutes,
+# share added back and 2 epochs: more SR a minute on dance_fight in its first 20 minutes,
 # at a larger tracking error (the second table)
 RECIPES["fast_horizon"] = {**RECIPES["fast"], "gamma": 0.99, "penalty_ramp_start": 0.25,
                            "penalty_ramp_updates": 200, "action_rate_noise_offset": True,
-                           "update_epochs": 3}
+                           "update_epochs": 2}
 DEFAULT = "fast"
 
 
