@@ -122,6 +122,13 @@ motions_flag() { [ -n "${MOTIONS:-}" ] && echo "--motions $MOTIONS"; }
 # Python prints a warning as its message line and then the source line that raised it
 # (indented): drop both, not the message alone
 drop_warnings() { awk '/Warning/ {w = 1; next} w && /^  / {w = 0; next} {w = 0; print; fflush()}'; }
+# a run's startup figures from its summary.json (which a PORTABLE call does not return)
+summary_line() {
+  python -c 'import json, sys; s = json.load(open(sys.argv[1]))
+r = lambda d: {k: round(v, 1) for k, v in d.items() if v is not None}
+print("first update %.1f s %s; setup %s; %.2f min" % (s["first_update_s"], r(s.get("first_update_parts", {})), r(s["setup_s"]), s["wall_min"]))' \
+      "$1" 2>/dev/null
+}
 
 case "${1:-}" in
   track)
@@ -145,11 +152,7 @@ case "${1:-}" in
     kill "$copier" 2>/dev/null
     stamp "training ended ($rc)"
     tail -3 "$OUT/train.log"
-    # the startup's figures, which a PORTABLE call does not return in summary.json
-    python -c 'import json, sys; s = json.load(open(sys.argv[1]))
-r = lambda d: {k: round(v, 1) for k, v in d.items() if v is not None}
-print("first update %.1f s %s; setup %s; %.2f min" % (s["first_update_s"], r(s.get("first_update_parts", {})), r(s["setup_s"]), s["wall_min"]))' \
-        "$RUN/summary.json" 2>/dev/null
+    summary_line "$RUN/summary.json"
     python -m telegate_jax.plots learning-curve "$RUN" --out "$OUT/learning_curve.png"
     if [ -n "${PORTABLE:-}" ]; then
       # the slim continuation checkpoint (its metrics.csv included) instead of summary and
@@ -181,7 +184,10 @@ print("first update %.1f s %s; setup %s; %.2f min" % (s["first_update_s"], r(s.g
     copier=$!
     rc=0; for pid in $pids; do wait "$pid" || rc=$?; done
     kill "$copier" 2>/dev/null
-    for v in a b; do cp runs/ab_$v/metrics.csv "$OUT/metrics_$v.csv" 2>/dev/null; tail -2 "$OUT/train_$v.log"; done
+    for v in a b; do
+      cp runs/ab_$v/metrics.csv "$OUT/metrics_$v.csv" 2>/dev/null; tail -2 "$OUT/train_$v.log"
+      echo -n "ab_$v: "; summary_line runs/ab_$v/summary.json
+    done
     python -m telegate_jax.plots learning-curve runs/ab_a runs/ab_b --out "$OUT/ab_learning_curve.png"
     exit $rc
     ;;

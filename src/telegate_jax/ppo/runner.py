@@ -162,6 +162,17 @@ class AheadCompile:
         return out
 
 
+def first_update_line(first_update_s: float, parts: dict) -> str:
+    """Where the first update's time went, for the console: a slow start shows whether
+    XLA's compile (autotuning included) or the first run took it."""
+    line = f"first update {first_update_s:.0f} s"
+    if parts.get("waited_s") is None:
+        return line + " (compile and first run)"
+    return (f"{line}: {parts['waited_s']:.0f} s waiting for its compile (tracing and lowering "
+            f"{parts['lower_s']:.0f} s, XLA {parts['compile_s']:.0f} s, both from the setup on), "
+            f"{parts['run_s']:.0f} s its run")
+
+
 @jax.jit
 def _all_finite(tree):
     # one program per tree structure: eagerly, every leaf's check compiled apart
@@ -399,6 +410,8 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
                 compile_s = dt
                 if ahead is not None:
                     first_parts = ahead.parts(dt)
+                if not quiet:
+                    sys.stderr.write(first_update_line(dt, first_parts) + "\n")
                 if eval_every:
                     # the evaluation compiles in a thread from here on, while the GPU runs
                     # the next updates; started before, its tracing (which holds the GIL)
