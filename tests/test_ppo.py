@@ -1,6 +1,8 @@
 """PPO pieces against independent references, and the VAE's losses and gradients."""
 
 import json
+import os
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -395,3 +397,35 @@ def test_the_divergence_check_finds_a_non_finite_value_in_any_float_leaf():
         assert not runner._finite(bad), leaf
     # integer leaves are not checked (they cannot hold a NaN)
     assert runner._finite({**params, "count": np.array(-1, np.int32)})
+
+
+def test_the_tensorboard_logger_starts_without_importing_torch(tmp_path):
+    """tensorboardX's writer imports torch where it is installed (seconds of a GPU
+    machine's start); the Logger keeps it out and leaves torch importable afterwards. A
+    stand-in torch package records whether it was imported."""
+    import subprocess
+    import textwrap
+
+    fake = tmp_path / "site" / "torch"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text(
+        f"open({str(tmp_path / 'imported')!r}, 'a').write('torch\\n')\n")
+    code = textwrap.dedent(f"""
+        import sys
+        from pathlib import Path
+        from telegate_jax.ppo.runner import Logger
+        logger = Logger(Path({str(tmp_path / 'run')!r}), use_tensorboard=True)
+        assert logger.tb is not None, "tensorboardX is a dependency"
+        logger.write({{"update": 1, "env_steps": 10, "loss/total": 2.5}})
+        logger.close()
+        assert "torch" not in sys.modules
+        import torch  # the stand-in: importable once the Logger is made
+    """)
+    (tmp_path / "run").mkdir()
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(tmp_path / "site")] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])}
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    # imported once: by the script's own `import torch`, not by tensorboardX
+    assert (tmp_path / "imported").read_text() == "torch\n"
+    assert list((tmp_path / "run" / "tb").iterdir())   # the event file was written

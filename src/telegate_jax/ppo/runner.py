@@ -204,6 +204,21 @@ def truncate_metrics(path: Path, last_update: int) -> dict | None:
     return dict(zip(header, keep[-1], strict=False)) if keep else None
 
 
+def _summary_writer():
+    """tensorboardX's SummaryWriter, imported without torch: its writer module imports
+    torch, where installed, only to accept torch tensors, which costs a GPU machine's
+    training start 4-8 s for scalars that never are. A `torch` already imported stays."""
+    if "torch" in sys.modules:
+        from tensorboardX import SummaryWriter
+        return SummaryWriter
+    sys.modules["torch"] = None   # makes `import torch` raise ImportError
+    try:
+        from tensorboardX import SummaryWriter
+    finally:
+        del sys.modules["torch"]   # torch stays importable for whatever comes later
+    return SummaryWriter
+
+
 class Logger:
     """metrics.csv (one row per update) and TensorBoard. `purge_step`: a resumed run's
     first env step; TensorBoard hides the events an interrupted run logged from there on."""
@@ -214,9 +229,7 @@ class Logger:
         self.tb = None
         if use_tensorboard:
             try:
-                from tensorboardX import SummaryWriter
-
-                self.tb = SummaryWriter(str(run_dir / "tb"), purge_step=purge_step)
+                self.tb = _summary_writer()(str(run_dir / "tb"), purge_step=purge_step)
             except ImportError:  # optional
                 self.tb = None
 
