@@ -137,7 +137,7 @@ def test_a_damaged_latest_checkpoint_falls_back_to_the_newest_intact_one(setup, 
     lines = []
     ckpt = checkpoint.Checkpointer(tmp_path / "run", warn=lines.append)
     fresh = runner.init_state(env, agent, cfg, env.default_params(lib), lib.to_device(), train.make_mesh())
-    restored = ckpt.restore(fresh, env.template)
+    restored = ckpt.restore(fresh)
     ckpt.close()
     assert int(restored.update) == 1
     assert lines[0].startswith(f"{tmp_path / 'run' / 'checkpoints' / '2'}: damaged checkpoint: ")

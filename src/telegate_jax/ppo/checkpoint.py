@@ -47,12 +47,13 @@ def compact(ts: TrainState) -> TrainState:
         data=CompactData(d.qpos, d.qvel, d.qacc_warmstart, d.time)))
 
 
-def expand(ts: TrainState, template_data) -> TrainState:
-    """Put compact env data back into a batched MJX template (any sharding)."""
+def expand(ts: TrainState, batched_data) -> TrainState:
+    """Put compact env data back into batched MJX data of the same batch: the fresh envs'
+    own (reset) data, whose other fields `mjx.step` recomputes. Not a broadcast of the
+    unbatched template: eagerly, that compiles one small program per Data field, seconds
+    of every resume on a GPU."""
     c = ts.env_state.data
-    n = c.qpos.shape[0]
-    full = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), template_data)
-    full = full.replace(qpos=c.qpos, qvel=c.qvel, qacc_warmstart=c.qacc_warmstart, time=c.time)
+    full = batched_data.replace(qpos=c.qpos, qvel=c.qvel, qacc_warmstart=c.qacc_warmstart, time=c.time)
     return ts.replace(env_state=ts.env_state.replace(data=full))
 
 
@@ -120,8 +121,9 @@ class Checkpointer:
             if f.stem not in kept:
                 f.unlink()
 
-    def restore(self, ts_like: TrainState, template_data, step: int | None = None) -> TrainState:
-        """Restore into the shapes, dtypes and shardings of `ts_like`: checkpoint `step`, or
+    def restore(self, ts_like: TrainState, step: int | None = None) -> TrainState:
+        """Restore into the shapes, dtypes and shardings of `ts_like` (a fresh state of the
+        run: its env data fills the fields a checkpoint leaves out): checkpoint `step`, or
         the newest intact one (a damaged newer one is named, then skipped)."""
         steps = sorted(self.manager.all_steps(), reverse=True) if step is None else [step]
         if not steps:
@@ -141,7 +143,7 @@ class Checkpointer:
                 else:
                     if tried:
                         self.warn(f"resuming from {where}, the newest intact checkpoint")
-                    return expand(restored, template_data)
+                    return expand(restored, ts_like.env_state.data)
             tried.append(s)
             self.warn(f"{where}: damaged checkpoint: {why}"
                       + ("; trying the previous one" if s != steps[-1] else ""))

@@ -347,7 +347,7 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
     steps_per_update = cfg.num_envs * cfg.unroll_length
     wall_offset_min = 0.0
     if resume:
-        ts = train.shard_state(checkpointer.restore(ts, env.template), mesh)
+        ts = train.shard_state(checkpointer.restore(ts), mesh)
         last = truncate_metrics(run_dir / "metrics.csv", int(ts.update))
         if last and last.get("time/wall_min") not in (None, ""):
             wall_offset_min = float(last["time/wall_min"])
