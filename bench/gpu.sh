@@ -189,6 +189,7 @@ case "${1:-}" in
       echo -n "ab_$v: "; summary_line runs/ab_$v/summary.json
     done
     python -m telegate_jax.plots learning-curve runs/ab_a runs/ab_b --out "$OUT/ab_learning_curve.png"
+    python -m telegate_jax.plots compare runs/ab_a runs/ab_b --every 50
     exit $rc
     ;;
   multitrack)

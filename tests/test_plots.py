@@ -101,3 +101,38 @@ def test_learning_curve_writes_png_and_names_a_missing_metrics_file(tmp_path):
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(FileNotFoundError, match=str(tmp_path / "nothing" / "metrics.csv")):
         plots.learning_curve([tmp_path / "nothing"], tmp_path / "x.png")
+
+
+def test_compare_puts_runs_side_by_side_at_their_evaluated_updates(tmp_path, capsys):
+    """Two runs (a folder and a bare metrics CSV) evaluated at different updates: each
+    table column is an update either evaluated, '-' where a run did not, and the medians
+    are the rows' own from `since` on."""
+    a = _rows([0.9] * 6, sr_every=2)                 # SR 0.5, 1.0, 1.5 at updates 2, 4, 6
+    for i, r in enumerate(a):
+        r.update({"eval/mpjpe_mm": 40.0 + i, "time/update_s": 1.0 + i, "opt/learning_rate": 1e-3,
+                  "ppo/approx_kl": 0.01, "ppo/clip_fraction": 0.2, "policy/std": 0.3})
+    _write_run(tmp_path / "two_epochs", a)
+    b = _rows([0.9] * 3, sr_every=3)                 # SR 0.75 at update 3, no other columns
+    _write_run(tmp_path / "b", b)
+    csv_path = tmp_path / "three_epochs.csv"
+    (tmp_path / "b" / "metrics.csv").rename(csv_path)
+    text = plots.compare_tables([tmp_path / "two_epochs", csv_path], since=3)
+    lines = text.splitlines()
+    assert lines[0] == "| update | 2 | 3 | 4 | 6 |"
+    assert "| SR (%), two_epochs | 50.0 | - | 100.0 | 150.0 |" in lines
+    assert "| SR (%), three_epochs | - | 75.0 | - | - |" in lines
+    assert "| E_mpjpe (mm), two_epochs | 41.0 | - | 43.0 | 45.0 |" in lines
+    assert "| E_mpjpe (mm), three_epochs | - | - | - | - |" in lines     # no such column
+    assert "| minutes, two_epochs | 2.5 | - | 3.5 | 4.5 |" in lines
+    # updates 3..6 of run a: time/update_s 3, 4, 5, 6 (median 4.5); body error 7.5 cm
+    assert "| two_epochs | 6 | 4.50 | 1.00e-03 | 0.0100 | 0.200 | 0.300 | 7.50 |" in lines
+    assert "| three_epochs | 3 | - | - | - | - | - | 7.50 |" in lines
+    assert plots.compare_tables([tmp_path / "two_epochs"], every=4).splitlines()[0] == "| update | 4 |"
+    # the CLI: a run without any evaluation, or with no metrics, is a one-line error
+    _write_run(tmp_path / "none", _rows([0.9, 0.8]))
+    assert plots.main(["compare", str(tmp_path / "none")]) == 2
+    assert "no in-training evaluation" in capsys.readouterr().err
+    assert plots.main(["compare", str(tmp_path / "missing")]) == 2
+    assert str(tmp_path / "missing" / "metrics.csv") in capsys.readouterr().err
+    assert plots.main(["compare", str(tmp_path / "two_epochs"), "--every", "2"]) == 0
+    assert "| update | 2 | 4 | 6 |" in capsys.readouterr().out

@@ -1,4 +1,7 @@
-"""Plots of training runs. `python -m telegate_jax.plots learning-curve RUN [RUN ...] --out x.png`
+"""Plots of training runs. `python -m telegate_jax.plots learning-curve RUN [RUN ...] --out x.png`;
+`python -m telegate_jax.plots compare RUN [RUN ...]` prints the same runs side by side as
+markdown tables (SR, E_mpjpe and minutes at each evaluated update; the optimiser's
+medians), what a recipe comparison reports. A RUN is a run folder or a metrics.csv.
 
 The learning curve shows, against env steps, the mean length of episodes that ended,
 the per-step tracking reward, the mean tracked-body error (cm) and the failure share of
@@ -14,6 +17,7 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import statistics
 import sys
 from pathlib import Path
 
@@ -26,8 +30,22 @@ PANELS = (("rollout/episode_length", "episode length (steps)", 1.0),
 SR_KEY, MINUTES_KEY = "eval/sr", "time/wall_min"
 
 
+def _metrics_path(run) -> Path:
+    run = Path(run)
+    return run if run.suffix == ".csv" else run / "metrics.csv"
+
+
+def run_name(run) -> str:
+    """A run's label: its folder's name, or a metrics CSV's file stem (its folder's name
+    for a run folder's own metrics.csv)."""
+    run = Path(run)
+    if run.suffix != ".csv":
+        return run.name
+    return run.parent.name if run.stem == "metrics" and run.parent.name else run.stem
+
+
 def read_metrics(run_dir) -> dict:
-    path = Path(run_dir) / "metrics.csv"
+    path = _metrics_path(run_dir)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no metrics (is this a run folder?)")
     rows = list(csv.DictReader(open(path)))
@@ -68,7 +86,7 @@ def learning_curve_figure(run_dirs):
     first = None
     for run in run_dirs:
         m = read_metrics(run)
-        name = Path(run).name
+        name = run_name(run)
         steps = [s / 1e6 for s in m["env_steps"]]
         for ax, (key, _, scale) in zip(panels, PANELS, strict=True):
             if key in m:
@@ -102,7 +120,7 @@ def learning_curve_figure(run_dirs):
         steps, minutes = first
         top = sr_steps.secondary_xaxis("top", functions=(lambda x: _interp(x, steps, minutes),
                                                          lambda t: _interp(t, minutes, steps)))
-        top.set_xlabel("wall-clock minutes" + (f" ({Path(run_dirs[0]).name})" if len(run_dirs) > 1 else ""),
+        top.set_xlabel("wall-clock minutes" + (f" ({run_name(run_dirs[0])})" if len(run_dirs) > 1 else ""),
                        fontsize=8)
         # ticks only where that run has minutes: beyond its last row (a longer second run
         # widens the axis) the mapping is an extrapolation, not a time the run took
@@ -124,6 +142,57 @@ def learning_curve_figure(run_dirs):
 
 def learning_curve(run_dirs, out) -> Path:
     return _save(learning_curve_figure(run_dirs), out)
+
+
+# ---------------------------------------------------------------- run comparison
+
+# the optimiser's settle point, a recipe comparison's second table: (column, key, scale, format)
+MEDIAN_KEYS = (("s / update", "time/update_s", 1.0, ".2f"),
+               ("learning rate", "opt/learning_rate", 1.0, ".2e"),
+               ("KL", "ppo/approx_kl", 1.0, ".4f"),
+               ("clip fraction", "ppo/clip_fraction", 1.0, ".3f"),
+               ("policy std", "policy/std", 1.0, ".3f"),
+               ("tracked-body error (cm)", "error/body_pos", 100.0, ".2f"))
+
+
+def _fmt(v, fmt):
+    return "-" if v is None or not math.isfinite(v) else format(v, fmt)
+
+
+def compare_tables(runs, every: int = 0, since: int = 50) -> str:
+    """Markdown tables of `runs` side by side: SR (%), E_mpjpe on successful segments (mm)
+    and wall-clock minutes at every update any run evaluated (`every` > 0: those that are
+    multiples of it), '-' where a run has none; then each run's medians of the optimiser's
+    figures from update `since` on (the first updates hold the compile and the schedule's
+    settling)."""
+    ms = [(run_name(r), read_metrics(r)) for r in runs]
+    # per run: evaluated update -> its row
+    evaluated = [{int(u): i for i, (u, sr) in enumerate(zip(m["update"], m.get(SR_KEY, [])))
+                  if math.isfinite(sr)} for _, m in ms]
+    updates = sorted(set().union(*evaluated))
+    if every > 0:
+        updates = [u for u in updates if u % every == 0]
+    if not updates:
+        raise ValueError(f"{', '.join(map(str, runs))}: no in-training evaluation to compare")
+    lines = ["| update | " + " | ".join(map(str, updates)) + " |",
+             "|---|" + "---:|" * len(updates)]
+    rows = (("SR (%)", SR_KEY, 100.0), ("E_mpjpe (mm)", "eval/mpjpe_mm", 1.0), ("minutes", MINUTES_KEY, 1.0))
+    for label, key, scale in rows:
+        for (name, m), rows_at in zip(ms, evaluated, strict=True):
+            col = m.get(key)
+            cells = [_fmt(col[rows_at[u]] * scale, ".1f") if col and u in rows_at else "-" for u in updates]
+            lines.append(f"| {label}, {name} | " + " | ".join(cells) + " |")
+    lines += ["", f"Medians from update {since} on:", "",
+              "| run | updates | " + " | ".join(c[0] for c in MEDIAN_KEYS) + " |",
+              "|---|---:|" + "---:|" * len(MEDIAN_KEYS)]
+    for name, m in ms:
+        keep = [i for i, u in enumerate(m["update"]) if u >= since]
+        cells = []
+        for _, key, scale, fmt in MEDIAN_KEYS:
+            vals = [m[key][i] for i in keep if key in m and math.isfinite(m[key][i])]
+            cells.append(_fmt(statistics.median(vals) * scale if vals else None, fmt))
+        lines.append(f"| {name} | {int(m['update'][-1])} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 # ---------------------------------------------------------------- evaluation figures
@@ -248,12 +317,19 @@ def vae_prediction(traces: dict, out, *, dt=robot.CONTROL_DT, offsets=(5, 10, 20
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m telegate_jax.plots", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
-    s = sub.add_parser("learning-curve")
-    s.add_argument("runs", nargs="+")
+    s = sub.add_parser("learning-curve", help="the learning-curve PNG of one or more runs")
+    s.add_argument("runs", nargs="+", help="run folders or metrics.csv files")
     s.add_argument("--out", required=True)
+    c = sub.add_parser("compare", help="markdown tables of the runs side by side")
+    c.add_argument("runs", nargs="+", help="run folders or metrics.csv files")
+    c.add_argument("--every", type=int, default=0, help="only evaluated updates that are multiples of this")
+    c.add_argument("--since", type=int, default=50, help="the medians' first update (default 50)")
     args = p.parse_args(argv)
     try:
-        print(f"wrote {learning_curve(args.runs, args.out)}")
+        if args.command == "compare":
+            print(compare_tables(args.runs, args.every, args.since), end="")
+        else:
+            print(f"wrote {learning_curve(args.runs, args.out)}")
     except (FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
