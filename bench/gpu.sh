@@ -24,7 +24,9 @@
 #                             PORTABLE=1 (return RUN/portable, to continue elsewhere with
 #                             train --init_from, in place of summary.json and config.json),
 #                             INIT_FROM=DIR (a fresh machine: continue that portable
-#                             checkpoint, carried there, and its metrics.csv).
+#                             checkpoint, carried there, and its metrics.csv), COMPARE_WITH
+#                             (metrics CSVs, e.g. bench/*_metrics.csv: printed beside the run
+#                             by `plots compare`)
 #   bench/gpu.sh abtrack      two runs of CONFIG side by side on the one GPU, runs/ab_a with
 #                             TRAIN_ARGS_A and runs/ab_b with TRAIN_ARGS_B (each at about
 #                             half speed, so this compares learning per update, not speed),
@@ -154,6 +156,7 @@ case "${1:-}" in
     tail -3 "$OUT/train.log"
     summary_line "$RUN/summary.json"
     python -m telegate_jax.plots learning-curve "$RUN" --out "$OUT/learning_curve.png"
+    [ -z "${COMPARE_WITH:-}" ] || python -m telegate_jax.plots compare "$RUN" $COMPARE_WITH --every 50
     if [ -n "${PORTABLE:-}" ]; then
       # the slim continuation checkpoint (its metrics.csv included) instead of summary and
       # config: 8 files in all come back
