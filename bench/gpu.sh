@@ -69,7 +69,7 @@
 #                             --xla_gpu_enable_triton_gemm=false, --xla_gpu_enable_command_buffer=),
 #                             each in its own process with an empty compilation cache
 #                             (bench/train_rate.py --training-only; CONFIG, MOTIONS, TRAIN_ARGS,
-#                             UPDATES)
+#                             UPDATES; ARG_SETS: each set's own train_rate.py arguments)
 #   bench/gpu.sh solvercap    the env step under Newton and line-search caps, side by side
 #                             (bench/solver_cap_rate.py; VARIANTS "N:L ...", ENVS default
 #                             8192, MOTIONS)
@@ -288,14 +288,18 @@ case "${1:-}" in
     # the first update (compile with autotuning, then one run) and the update's rate under
     # each XLA flag set, each in its own process with an empty compilation cache
     IFS='|' read -ra sets <<< "${FLAG_SETS:-|--xla_gpu_autotune_level=1|--xla_gpu_enable_llvm_module_compilation_parallelism=true}"
+    # ARG_SETS: train_rate.py arguments of each set ('|'-separated, in FLAG_SETS' order;
+    # missing entries take none), for a setup change timed the same way
+    IFS='|' read -ra arg_sets <<< "${ARG_SETS:-}"
     i=0
     for flags in "${sets[@]}"; do
+      args=${arg_sets[$i]:-}
       i=$((i + 1))
-      stamp "XLA_FLAGS='$flags'"
+      stamp "XLA_FLAGS='$flags' ${args}"
       cache=$(mktemp -d)
       XLA_FLAGS="$flags" TELEGATE_JAX_CACHE=$cache python bench/train_rate.py \
           --config "${CONFIG:-experiments/walk_run.py}" $(motions_flag) --training-only \
-          --updates "${UPDATES:-3}" ${TRAIN_ARGS:-} --json "$OUT/xlaflags_$i.json" 2>&1 \
+          --updates "${UPDATES:-3}" ${TRAIN_ARGS:-} $args --json "$OUT/xlaflags_$i.json" 2>&1 \
           | drop_warnings | tee -a "$OUT/xlaflags.log" | tail -6
       rm -rf "$cache"
     done

@@ -82,6 +82,9 @@ def measure(cfg, library, updates: int, log=print, training_only=False) -> dict:
     samples = n * steps
     out.update(training=samples / per_update, update_s=per_update, first_update_s=summary["first_update_s"],
                first_update_parts=summary.get("first_update_parts", {}),
+               # the run's setup and its first update: what a cold start costs in all
+               setup_s=summary.get("setup_s", {}),
+               to_first_update_s=sum(summary.get("setup_s", {}).values()) + summary["first_update_s"],
                wall_s=time.perf_counter() - t0, peak_device_bytes=summary["peak_device_bytes"])
     if not training_only:
         out["training_over_env"] = out["training"] / out["env"]
@@ -90,7 +93,8 @@ def measure(cfg, library, updates: int, log=print, training_only=False) -> dict:
         out["networks_share_of_update_s"] = per_update - out["env_share_of_update_s"]
     parts = ", ".join(f"{k[:-2]} {v:.1f} s" for k, v in out["first_update_parts"].items() if v is not None)
     log(f"  training {out['training']:,.0f} env steps/s ({per_update:.2f} s per update of {samples:,} "
-        f"steps; first update {out['first_update_s']:.1f} s: {parts})")
+        f"steps; first update {out['first_update_s']:.1f} s: {parts}; setup and first update "
+        f"{out['to_first_update_s']:.1f} s)")
     return out
 
 

@@ -72,8 +72,9 @@ def _truncate_largest(step_dir):
 
 def test_the_update_compiled_ahead_beside_the_setup_trains_the_same_bits(setup, compiled, tmp_path):
     """--config.compile_ahead: the update compiles in a thread for the state's abstract
-    shapes while the setup runs; 2 updates, a resume, 2 more equal 4 updates of the
-    lazily compiled update bit for bit."""
+    shapes while the setup runs; 2 updates, a resume (its setup waiting for the thread's
+    trace, --config.ahead_trace_first), 2 more equal 4 updates of the lazily compiled
+    update bit for bit."""
     cfg, env, agent, lib = setup
     lazy_cfg = cfg.copy_and_resolve_references()
     lazy_cfg.compile_ahead = False
@@ -92,7 +93,11 @@ def test_the_update_compiled_ahead_beside_the_setup_trains_the_same_bits(setup, 
     line = runner.first_update_line(first["first_update_s"], parts)   # the console's
     assert f"XLA {parts['compile_s']:.0f} s" in line and f"{parts['run_s']:.0f} s its run" in line
     assert runner.first_update_line(12.3, {}) == "first update 12 s (compile and first run)"
-    _, resumed = runner.run(ahead, env, agent, lib, tmp_path / "ahead", resume=True, quiet=True)
+    # resumed with the setup waiting for the thread's trace first (--config.ahead_trace_first)
+    trace_first = ahead.copy_and_resolve_references()
+    trace_first.ahead_trace_first = True
+    second, resumed = runner.run(trace_first, env, agent, lib, tmp_path / "ahead", resume=True, quiet=True)
+    assert second["setup_s"]["ahead_s"] >= second["first_update_parts"]["lower_s"]
     assert int(resumed.update) == cfg.num_updates
     for a, b in zip(_leaves(lazy), _leaves(resumed), strict=True):
         np.testing.assert_array_equal(a, b)

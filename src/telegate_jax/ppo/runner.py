@@ -102,7 +102,8 @@ def _update_key(cfg, env, agent, mesh) -> tuple:
     shape_cfg = cfg.copy_and_resolve_references()
     for field in ("num_updates", "checkpoint_every", "keep_checkpoints", "tensorboard", "name",
                   "eval_every", "eval_seeds", "eval_segments_per_category", "max_wall_minutes",
-                  "motions", "motions_fps", "motions_category", "compile_ahead"):
+                  "motions", "motions_fps", "motions_category", "compile_ahead",
+                  "ahead_trace_first"):
         if field in shape_cfg:
             shape_cfg[field] = None  # host-side settings: no effect on the compiled update
     return (id(env), id(agent), tuple(d.id for d in mesh.devices.flat),
@@ -117,6 +118,7 @@ class AheadCompile:
     def __init__(self, update_fn, ts_shapes, env_params, library):
         self._executable = None
         self._error = None
+        self.lowered = threading.Event()
         # where the first update's time goes (`parts`): tracing and lowering, XLA's compile
         # (autotuning included), and how long the first call waited for them
         self.lower_s = self.compile_s = self.waited_s = None
@@ -126,10 +128,12 @@ class AheadCompile:
             try:
                 lowered = update_fn.lower(ts_shapes, env_params, library)
                 self.lower_s = time.monotonic() - t0
+                self.lowered.set()
                 self._executable = lowered.compile()
                 self.compile_s = time.monotonic() - t0 - self.lower_s
             except Exception as exc:  # noqa: BLE001 - re-raised by the first call
                 self._error = exc
+                self.lowered.set()   # nothing more to wait for
 
         self._thread = threading.Thread(target=build, name="update-compile", daemon=True)
         self._thread.start()
@@ -340,6 +344,11 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
         ts_shapes = init_state(env, agent, cfg, env_params, dlib, mesh, compiled, abstract=True)
         update_fn = train.compile_update(env, agent, cfg, train.make_optimizer(cfg), mesh, ts_shapes)
         ahead = AheadCompile(update_fn, ts_shapes, env_params, dlib)
+        if cfg.get("ahead_trace_first", False):
+            # the update's trace is Python, as the reset's and the inits' are: run beside
+            # them it shares the GIL with them; alone it ends sooner, and XLA's compile,
+            # which releases the GIL, then overlaps the setup
+            ahead.lowered.wait()
         setup["ahead_s"] = time.monotonic() - t0
     ts = init_state(env, agent, cfg, env_params, dlib, mesh, compiled, timings=setup)
     t0 = time.monotonic()
