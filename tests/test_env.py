@@ -50,6 +50,43 @@ def _ref_state(lib, frame):
     return jax.tree_util.tree_map(jnp.asarray, reference_state(lib, frame))
 
 
+# ------------------------------------------------------------------ kinematics
+
+def test_the_reset_s_body_kinematics_match_mujoco_s_at_random_poses(env):
+    """A reset's body poses come from `body_fk.BodyChain`, not mjx.kinematics: at random
+    root poses and joint angles over each joint's range they equal C MuJoCo's
+    mj_kinematics (float32 rounding), for the env's own model."""
+    import mujoco
+
+    m = env.mj_model
+    d = mujoco.MjData(m)
+    fk = jax.jit(jax.vmap(env.body_fk))
+    rng = np.random.default_rng(0)
+    qpos = np.tile(m.qpos0, (32, 1))
+    qpos[:, :3] = rng.normal(size=(32, 3))
+    quat = rng.normal(size=(32, 4))
+    qpos[:, 3:7] = quat / np.linalg.norm(quat, axis=1, keepdims=True)
+    qpos[:, 7:] = rng.uniform(m.jnt_range[1:, 0], m.jnt_range[1:, 1], size=(32, m.nq - 7))
+    pos, rot = map(np.asarray, fk(jnp.asarray(qpos, jnp.float32)))
+    for i in range(32):
+        d.qpos[:] = qpos[i]
+        mujoco.mj_kinematics(m, d)
+        np.testing.assert_allclose(pos[i], d.xpos[1:], atol=2e-6)
+        np.testing.assert_allclose(rot[i], d.xquat[1:], atol=2e-6)
+
+
+def test_body_chain_names_a_body_with_a_joint_it_does_not_take():
+    import mujoco
+
+    from telegate_jax.envs.body_fk import BodyChain
+
+    m = mujoco.MjModel.from_xml_string(
+        "<mujoco><worldbody><body name='torso'><freejoint/><geom size='.1'/>"
+        "<body name='arm'><joint type='ball'/><geom size='.1'/></body></body></worldbody></mujoco>")
+    with pytest.raises(ValueError, match="'arm'"):
+        BodyChain(m)
+
+
 # ------------------------------------------------------------------ rewards
 
 def test_tracking_terms_are_maximal_at_the_reference_and_fall_with_offset(lib):

@@ -19,9 +19,10 @@ and so the actor's observations, are exact. (Replaying the shipped expert with f
 kinematics lowers its body error by ~1 mm on runs and ~0.1 mm on walks.)
 
 Auto-reset. Every step also builds a fresh initial state (curriculum-sampled segment,
-reference pose + noise, new randomisation) with `mjx.kinematics` only, and keeps it
-where the episode ended (`jnp.where` per leaf). A `lax.cond` would run both branches
-under `vmap` anyway; kinematics costs a fraction of one of the 10 physics substeps.
+reference pose + noise, new randomisation) with the bodies' forward kinematics only
+(`body_fk`), and keeps it where the episode ended (`jnp.where` per leaf). A `lax.cond`
+would run both branches under `vmap` anyway; the kinematics costs a fraction of one of
+the physics substeps.
 `final_critic` keeps the pre-reset critic observation for bootstrapping on truncation.
 """
 
@@ -35,7 +36,7 @@ import numpy as np
 from flax import struct
 
 from telegate_jax import host, robot
-from telegate_jax.envs import curriculum, observations, quat, randomization, rewards, terminations
+from telegate_jax.envs import body_fk, curriculum, observations, quat, randomization, rewards, terminations
 from telegate_jax.envs.frames import BodyState, pos_errors, reference_state
 from telegate_jax.envs.mjx_import import mjx
 from telegate_jax.envs.observations import NoiseScales, Observation
@@ -174,6 +175,7 @@ class TrackingEnv:
         self.mj_model = mj_model
         self.model = mjx.put_model(mj_model)
         self.template = mjx.put_data(mj_model, self._stand(mj_model))
+        self.body_fk = body_fk.BodyChain(mj_model)   # a reset's body poses, and no other field
         self._contact_slots(mj_model)
         self.kp = jnp.asarray(robot.KP, jnp.float32)
         self.kd = jnp.asarray(robot.KD, jnp.float32)
@@ -271,10 +273,11 @@ class TrackingEnv:
     def _self_contacts(self, data: mjx.Data):
         return data._impl.contact.dist[self.self_slots] < 0.0
 
-    def _observe(self, params, library, frame, data, prev_target, foot_contact, domain, key):
+    def _observe(self, params, library, frame, qpos, qvel, body_pos, body_quat, prev_target,
+                 foot_contact, domain, key):
         return observations.observe(
             library, frame, history_indices(library, frame), future_indices(library, frame),
-            data.qpos, data.qvel, prev_target, data.xpos[1:], data.xquat[1:], foot_contact,
+            qpos, qvel, prev_target, body_pos, body_quat, foot_contact,
             domain.vector(), key, params.noise, params.noise_scale)
 
     # ------------------------------------------------------------ reset
@@ -299,13 +302,15 @@ class TrackingEnv:
         qvel = jnp.concatenate([library.body_lin_vel_w[frame, 0],
                                 quat.rotate_inv(root_q, library.body_ang_vel_w[frame, 0]),
                                 library.joint_vel[frame]])
+        # the other fields stay the template's: the first mjx.step recomputes them all
         data = self.template.replace(qpos=qpos, qvel=qvel, ctrl=jnp.zeros_like(self.template.ctrl),
                                      qacc_warmstart=jnp.zeros_like(self.template.qacc_warmstart))
-        data = mjx.kinematics(self.model, data)
+        body_pos, body_quat = self.body_fk(qpos)
         # no contact data before the first physics step: judge from the reference's soles
         sole_z = library.body_pos_w[frame, observations.FEET, 2] + robot.SOLE_OFFSET[2]
         foot_contact = sole_z < 0.01
-        obs = self._observe(params, library, frame, data, q_ref, foot_contact, domain, k_obs)
+        obs = self._observe(params, library, frame, qpos, qvel, body_pos, body_quat, q_ref,
+                            foot_contact, domain, k_obs)
         push_timer = randomization.push_interval(k_push, params.ranges)
         return data, obs, seg, frame, seg_end, domain, push_timer
 
@@ -391,7 +396,8 @@ class TrackingEnv:
         # a blown-up physics state is a failure like any other: it keeps the termination
         # penalty (0 there would make blowing up the physics the cheapest way to fail)
         reward = jnp.where(jnp.isfinite(reward), reward, self.dt * weighted["termination"])
-        obs = self._observe(params, library, frame, data, target, foot_contact, state.domain, k_obs)
+        obs = self._observe(params, library, frame, data.qpos, data.qvel, data.xpos[1:], data.xquat[1:],
+                            target, foot_contact, state.domain, k_obs)
 
         done = terminated | truncated
         body_err = pos_errors(robot_s, ref_s)[terminations.TRACKED]
