@@ -27,6 +27,15 @@
 #                             checkpoint, carried there, and its metrics.csv), COMPARE_WITH
 #                             (metrics CSVs, e.g. bench/*_metrics.csv: printed beside the run
 #                             by `plots compare`)
+#   bench/gpu.sh longtrack    one training process of TRAIN_MINUTES (default 20) from its start,
+#                             as a user runs it (one setup, one compile), over back-to-back
+#                             calls: the first call starts it in its own process session
+#                             (setsid), which outlives the call on a warm machine, with a timer
+#                             that sends it SIGINT (the update in flight, an evaluation and a
+#                             checkpoint) TRAIN_MINUTES after its start; every call follows it
+#                             until DEADLINE_S and returns train.log, metrics.csv and the
+#                             learning curve; the call after it ended, as track's last does.
+#                             CONFIG, MOTIONS, TRAIN_ARGS, PORTABLE, COMPARE_WITH as for track
 #   bench/gpu.sh abtrack      two runs of CONFIG side by side on the one GPU, runs/ab_a with
 #                             TRAIN_ARGS_A and runs/ab_b with TRAIN_ARGS_B (each at about
 #                             half speed, so this compares learning per update, not speed),
@@ -165,6 +174,48 @@ case "${1:-}" in
       cp "$RUN/metrics.csv" "$RUN/summary.json" "$RUN/config.json" "$OUT/" 2>/dev/null
     fi
     exit $rc
+    ;;
+  longtrack)
+    mkdir -p "$RUN"
+    pid=$(cat "$RUN/train.pid" 2>/dev/null)
+    if [ -n "$pid" ] && kill -0 "$pid" 2>/dev/null; then
+      stamp "following $RUN_NAME (pid $pid, $(ps -o etimes= -p "$pid" | tr -d ' ') s since its start)"
+    elif [ -n "$pid" ]; then
+      stamp "$RUN_NAME has ended"
+    else
+      stamp "training starts: one process, SIGINT at ${TRAIN_MINUTES:-20} minutes from its start"
+      setsid python -m telegate_jax.train --config "${CONFIG:-experiments/walk_run.py}" $(motions_flag) \
+          --run_dir "$RUN" --config.name="$RUN_NAME" --config.checkpoint_every=100 ${TRAIN_ARGS:-} \
+          > "$RUN/train.raw.log" 2>&1 < /dev/null &
+      pid=$!
+      echo "$pid" > "$RUN/train.pid"
+      # the time box counts from the process's start, setup and compile included
+      # (max_wall_minutes counts training only)
+      setsid bash -c "sleep $(awk "BEGIN {print ${TRAIN_MINUTES:-20} * 60}"); kill -INT $pid" \
+          > /dev/null 2>&1 < /dev/null &
+    fi
+    (while sleep 20; do cp "$RUN/metrics.csv" "$OUT/" 2>/dev/null; done) &
+    copier=$!
+    # this call's share of the log, its progress lines cut at their carriage returns
+    timeout "$(( ${DEADLINE_S:-500} - SECONDS ))" tail -c +"$(cat "$RUN/printed" 2>/dev/null || echo 1)" \
+        -F --pid="$pid" "$RUN/train.raw.log" 2>/dev/null | tr '\r' '\n' | drop_warnings | grep -v '^\['
+    kill "$copier" 2>/dev/null
+    echo $(( $(stat -c %s "$RUN/train.raw.log") + 1 )) > "$RUN/printed"
+    tr '\r' '\n' < "$RUN/train.raw.log" | drop_warnings > "$OUT/train.log"
+    python -m telegate_jax.plots learning-curve "$RUN" --out "$OUT/learning_curve.png" > /dev/null 2>&1
+    if kill -0 "$pid" 2>/dev/null; then
+      cp "$RUN/metrics.csv" "$OUT/" 2>/dev/null
+      stamp "still training ($(ps -o etimes= -p "$pid" | tr -d ' ') s since its start): call again to follow it"
+      exit 0
+    fi
+    stamp "training ended"
+    summary_line "$RUN/summary.json"
+    [ -z "${COMPARE_WITH:-}" ] || python -m telegate_jax.plots compare "$RUN" $COMPARE_WITH --every 50
+    if [ -n "${PORTABLE:-}" ]; then
+      mkdir -p "$OUT/portable"; cp "$RUN"/portable/* "$OUT/portable/" && rm -f "$OUT/metrics.csv"
+    else
+      cp "$RUN/metrics.csv" "$RUN/summary.json" "$RUN/config.json" "$OUT/" 2>/dev/null
+    fi
     ;;
   abtrack)
     # two processes on one card: each may take under half its memory (XLA takes 75 % by default)
