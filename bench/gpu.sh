@@ -34,8 +34,10 @@
 #                             that sends it SIGINT (the update in flight, an evaluation and a
 #                             checkpoint) TRAIN_MINUTES after its start; every call follows it
 #                             until DEADLINE_S and returns train.log, metrics.csv and the
-#                             learning curve; the call after it ended, as track's last does.
-#                             CONFIG, MOTIONS, TRAIN_ARGS, PORTABLE, COMPARE_WITH as for track
+#                             learning curve (with PORTABLE=1, the latest portable checkpoint
+#                             instead of the curve while it runs); the call after it ended, as
+#                             track's last does. CONFIG, MOTIONS, TRAIN_ARGS, PORTABLE,
+#                             COMPARE_WITH as for track
 #   bench/gpu.sh abtrack      two runs of CONFIG side by side on the one GPU, runs/ab_a with
 #                             TRAIN_ARGS_A and runs/ab_b with TRAIN_ARGS_B (each at about
 #                             half speed, so this compares learning per update, not speed),
@@ -205,6 +207,12 @@ case "${1:-}" in
     python -m telegate_jax.plots learning-curve "$RUN" --out "$OUT/learning_curve.png" > /dev/null 2>&1
     if kill -0 "$pid" 2>/dev/null; then
       cp "$RUN/metrics.csv" "$OUT/" 2>/dev/null
+      if [ -n "${PORTABLE:-}" ] && [ -d "$RUN/portable" ]; then
+        # the latest checkpoint, to go on elsewhere (track with INIT_FROM) should this machine
+        # go back; 8 files come back: its 6, the log and the metrics (the curve stays behind)
+        rm -f "$OUT/learning_curve.png"; mkdir -p "$OUT/portable"
+        cp "$RUN"/portable/* "$OUT/portable/" 2>/dev/null
+      fi
       stamp "still training ($(ps -o etimes= -p "$pid" | tr -d ' ') s since its start): call again to follow it"
       exit 0
     fi
