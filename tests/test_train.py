@@ -70,21 +70,29 @@ def _truncate_largest(step_dir):
     return f
 
 
-def test_the_update_compiled_ahead_beside_the_setup_trains_the_same_bits(setup, compiled, tmp_path):
+def test_the_update_compiled_ahead_beside_the_setup_trains_the_same_bits(setup, tmp_path):
     """--config.compile_ahead: the update compiles in a thread for the state's abstract
-    shapes while the setup runs; 2 updates, a resume (its setup waiting for the thread's
-    trace, --config.ahead_trace_first), 2 more equal 4 updates of the lazily compiled
-    update bit for bit."""
+    shapes while the setup runs, as two programs (--config.split_update: collect and
+    learn, compiled side by side); 2 updates, a resume (its setup waiting for the thread's
+    trace, --config.ahead_trace_first), 2 more equal 4 updates of the one-program update
+    compiled lazily, bit for bit."""
+    from telegate_jax.ppo import train
+
     cfg, env, agent, lib = setup
     lazy_cfg = cfg.copy_and_resolve_references()
-    lazy_cfg.compile_ahead = False
-    _, lazy = runner.run(lazy_cfg, env, agent, lib, tmp_path / "lazy", quiet=True, compiled=compiled)
+    lazy_cfg.compile_ahead, lazy_cfg.split_update = False, False
+    lazy_fns = {}
+    _, lazy = runner.run(lazy_cfg, env, agent, lib, tmp_path / "lazy", quiet=True, compiled=lazy_fns)
+    assert not any(isinstance(f, train.SplitUpdate) for f in lazy_fns.values())
     ahead = cfg.copy_and_resolve_references()
-    assert ahead.compile_ahead   # the default
+    assert ahead.compile_ahead and ahead.split_update   # the defaults
     half = ahead.copy_and_resolve_references()
     half.num_updates = 2
-    first, _ = runner.run(half, env, agent, lib, tmp_path / "ahead", quiet=True)
+    ahead_fns = {}
+    first, _ = runner.run(half, env, agent, lib, tmp_path / "ahead", quiet=True, compiled=ahead_fns)
     assert "ahead_s" in first["setup_s"]   # the thread's path, not the lazy one
+    [ahead_fn] = [f for f in ahead_fns.values() if isinstance(f, runner.AheadCompile)]
+    assert isinstance(ahead_fn._executable, train.SplitCompiled)   # both halves, compiled
     # the first update's time split: what it waited for the thread, and its own run
     parts = first["first_update_parts"]
     assert parts["lower_s"] > 0 and parts["compile_s"] > 0 and parts["run_s"] > 0

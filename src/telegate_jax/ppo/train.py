@@ -23,6 +23,7 @@ host feeds its local shard; not exercised by the tests).
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 from typing import Any
 
@@ -172,8 +173,28 @@ def _loss(agent, cfg, axis_name, params, norm, batch):
     return total, {**metrics, **aux_metrics, "loss/total": total}
 
 
-def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
-    """The per-device update; wrap with `shard_map` (see `Trainer`)."""
+@struct.dataclass
+class Rollout:
+    """What the update's first half (`collect`) hands its second (`learn`): the rollout's
+    samples flattened over time and envs, each device's key for its minibatch shuffles,
+    the normaliser updated from the rollout (it takes effect after the learning, which
+    uses the one from before) and the rollout's metrics (already averaged over devices)."""
+    data: Any
+    perm_key: jax.Array      # (1, 2) per device
+    normalizer: Any
+    metrics: Any
+
+
+# `Rollout`'s PartitionSpecs: samples and shuffle keys split with the envs, the rest replicated
+ROLLOUT_SPECS = Rollout(data=P(AXIS), perm_key=P(AXIS), normalizer=P(), metrics=P())
+
+
+def make_update_parts(env, agent, cfg, optimizer, axis_name=AXIS):
+    """The per-device update in two halves, `collect(ts, env_params, library) -> (ts,
+    Rollout)` (curriculum weights, rollout, GAE, normaliser and curriculum updates) and
+    `learn(ts, Rollout) -> (ts, metrics)` (the epochs of minibatch steps). `make_update`
+    composes them into one program; `compile_update` with `cfg.split_update` compiles
+    them as two, side by side."""
     T, M = cfg.unroll_length, cfg.num_minibatches
     nets = lambda: net_precision(cfg)  # noqa: E731
     ramp_start = float(cfg.get("penalty_ramp_start", 1.0))
@@ -215,7 +236,7 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
         metrics["opt/grad_norm"] = _tree_norm(grads)
         return (params, opt_state), metrics
 
-    def update(ts: TrainState, env_params, library):
+    def collect(ts: TrainState, env_params, library):
         env_params = env_params.replace(segment_log_weights=curriculum.log_weights(
             ts.curriculum, jnp.asarray(library.seg_length, jnp.float32) / library.fps,
             cfg.env.curriculum_gamma, cfg.env.curriculum_beta),
@@ -239,12 +260,28 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
         flat = jax.tree_util.tree_map(lambda x: x.reshape((n,) + x.shape[2:]), data)
         key, k_perm = jax.random.split(ts.key)
         k_perm = jax.random.fold_in(k_perm, jax.lax.axis_index(axis_name))
+        normalizer = agent.update_normalizer(ts.normalizer, traj.obs, axis_name)
+        ended = traj.terminated | traj.truncated
+        cur = curriculum.update(ts.curriculum, traj.segment, ended, traj.terminated,
+                                cfg.env.curriculum_ema, axis_name)
+        cur = curriculum.update_bins(cur, traj.segment, traj.local_frame, traj.terminated,
+                                     env.frames_per_bin(library), cfg.env.get("start_bin_ema", 0.1),
+                                     axis_name)
+        metrics = _rollout_metrics(traj, cur, axis_name)
+        metrics["curriculum/penalty_scale"] = penalty_scale
+        metrics.update(agent.rollout_metrics(traj, axis_name, env.dt))  # e.g. the gate's choices
+        ts = ts.replace(curriculum=cur, env_state=env_state, policy_keys=policy_keys, key=key)
+        return ts, Rollout(data=flat, perm_key=k_perm[None], normalizer=normalizer,
+                           metrics=jax.lax.pmean(metrics, axis_name))
+
+    def learn(ts: TrainState, batch: Rollout):
+        n = jax.tree_util.tree_leaves(batch.data)[0].shape[0]
 
         def epoch(carry, xs):
             k, i = xs
             perm = jax.random.permutation(k, n)
             mbs = jax.tree_util.tree_map(
-                lambda x: x[perm].reshape((M, n // M) + x.shape[1:]), flat)
+                lambda x: x[perm].reshape((M, n // M) + x.shape[1:]), batch.data)
             norms = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (M,) + x.shape),
                                            ts.normalizer)
             first = (i == 0) & (jnp.arange(M) == 0)  # the update's first minibatch
@@ -253,22 +290,23 @@ def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
         with jax.named_scope("learn"):
             (params, opt_state), sgd_metrics = jax.lax.scan(
                 epoch, (ts.params, ts.opt_state),
-                (jax.random.split(k_perm, cfg.update_epochs), jnp.arange(cfg.update_epochs)))
-        normalizer = agent.update_normalizer(ts.normalizer, traj.obs, axis_name)
-        ended = traj.terminated | traj.truncated
-        cur = curriculum.update(ts.curriculum, traj.segment, ended, traj.terminated,
-                                cfg.env.curriculum_ema, axis_name)
-        cur = curriculum.update_bins(cur, traj.segment, traj.local_frame, traj.terminated,
-                                     env.frames_per_bin(library), cfg.env.get("start_bin_ema", 0.1),
-                                     axis_name)
-        metrics = {k: v.mean() for k, v in sgd_metrics.items()}
-        metrics.update(_rollout_metrics(traj, cur, axis_name))
-        metrics["curriculum/penalty_scale"] = penalty_scale
-        metrics.update(agent.rollout_metrics(traj, axis_name, env.dt))  # e.g. the gate's choices
-        metrics = jax.lax.pmean(metrics, axis_name)
-        ts = TrainState(params=params, opt_state=opt_state, normalizer=normalizer, curriculum=cur,
-                        env_state=env_state, policy_keys=policy_keys, key=key, update=ts.update + 1)
+                (jax.random.split(batch.perm_key[0], cfg.update_epochs),
+                 jnp.arange(cfg.update_epochs)))
+        metrics = jax.lax.pmean({k: v.mean() for k, v in sgd_metrics.items()}, axis_name)
+        metrics.update(batch.metrics)
+        ts = ts.replace(params=params, opt_state=opt_state, normalizer=batch.normalizer,
+                        update=ts.update + 1)
         return ts, metrics
+
+    return collect, learn
+
+
+def make_update(env, agent, cfg, optimizer, axis_name=AXIS):
+    """The per-device update as one function; wrap with `shard_map` (see `compile_update`)."""
+    collect, learn = make_update_parts(env, agent, cfg, optimizer, axis_name)
+
+    def update(ts: TrainState, env_params, library):
+        return learn(*collect(ts, env_params, library))
 
     return update
 
@@ -317,19 +355,77 @@ def shard_state(ts: TrainState, mesh: Mesh) -> TrainState:
         specs, ts, is_leaf=lambda x: isinstance(x, P))
 
 
+def _with_shardings(shapes, specs, mesh: Mesh):
+    """`shapes` (ShapeDtypeStructs) given the shardings of `specs` (a prefix tree of
+    PartitionSpecs) on `mesh`."""
+    return jax.tree_util.tree_map(
+        lambda spec, sub: jax.tree_util.tree_map(
+            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=NamedSharding(mesh, spec),
+                                           weak_type=getattr(x, "weak_type", False)), sub),
+        specs, shapes, is_leaf=lambda x: isinstance(x, P))
+
+
 def abstract_state(ts: TrainState, mesh: Mesh) -> TrainState:
     """`shard_state`'s result as `jax.ShapeDtypeStruct`s (shape, dtype, sharding): what
     the update lowers for before the state exists."""
-    specs = state_specs(ts)
-    return jax.tree_util.tree_map(
-        lambda spec, sub: jax.tree_util.tree_map(
-            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=NamedSharding(mesh, spec)), sub),
-        specs, ts, is_leaf=lambda x: isinstance(x, P))
+    return _with_shardings(ts, state_specs(ts), mesh)
 
 
 def compile_update(env, agent, cfg, optimizer, mesh: Mesh, ts_example: TrainState):
-    update = make_update(env, agent, cfg, optimizer)
+    """The jitted update `(ts, env_params, library) -> (ts, metrics)` over `mesh`: one
+    program, or with `cfg.split_update` a `SplitUpdate` of two (the same computation)."""
     specs = state_specs(ts_example)
-    fn = jax.shard_map(update, mesh=mesh, in_specs=(specs, P(), P()),
-                       out_specs=(specs, P()), check_vma=False)
-    return jax.jit(fn)
+    shard = lambda f, in_specs, out_specs: jax.jit(jax.shard_map(  # noqa: E731
+        f, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False))
+    if not cfg.get("split_update", False):
+        return shard(make_update(env, agent, cfg, optimizer), (specs, P(), P()), (specs, P()))
+    collect, learn = make_update_parts(env, agent, cfg, optimizer)
+    return SplitUpdate(shard(collect, (specs, P(), P()), (specs, ROLLOUT_SPECS)),
+                       shard(learn, (specs, ROLLOUT_SPECS), (specs, P())), mesh)
+
+
+class SplitUpdate:
+    """The update as two jitted programs, collect (the rollout) then learn (the epochs):
+    XLA compiles a program on one thread for most of its passes, so two halves compiled
+    side by side (`lower(...).compile()`) finish sooner than the whole; a call runs one
+    after the other (both dispatched at once, no wait between them)."""
+
+    def __init__(self, collect, learn, mesh: Mesh):
+        self.collect, self.learn, self.mesh = collect, learn, mesh
+
+    def __call__(self, ts, env_params, library):
+        return self.learn(*self.collect(ts, env_params, library))
+
+    def lower(self, ts, env_params, library):
+        traced = self.collect.trace(ts, env_params, library)
+        # learn lowers for what collect returns, placed as collect's out_specs place it
+        ts_out, rollout_shapes = traced.out_info
+        return SplitLowered(traced.lower(), self.learn.lower(
+            _with_shardings(ts_out, state_specs(ts_out), self.mesh),
+            _with_shardings(rollout_shapes, ROLLOUT_SPECS, self.mesh)))
+
+
+class SplitLowered:
+    """`SplitUpdate.lower`'s result: `compile()` compiles both halves on two threads."""
+
+    def __init__(self, collect, learn):
+        self.collect, self.learn = collect, learn
+
+    def compile(self):
+        with concurrent.futures.ThreadPoolExecutor(2, thread_name_prefix="update-half") as pool:
+            learn = pool.submit(self.learn.compile)
+            collect = self.collect.compile()
+            return SplitCompiled(collect, learn.result())
+
+
+class SplitCompiled:
+    """Both halves' executables, called as the update is."""
+
+    def __init__(self, collect, learn):
+        self.collect, self.learn = collect, learn
+
+    def __call__(self, ts, env_params, library):
+        return self.learn(*self.collect(ts, env_params, library))
+
+    def as_text(self) -> str:
+        return self.collect.as_text() + "\n" + self.learn.as_text()

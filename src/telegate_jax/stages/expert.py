@@ -210,6 +210,7 @@ def expert_config(groups=("walk_run",), name="expert", recipe=recipes.DEFAULT):
     c.max_wall_minutes = 0.0             # > 0: stop (and checkpoint) after this much training
     c.compile_ahead = True               # compile the update in a thread beside the setup's compiles
     c.ahead_trace_first = False          # the setup waits for that thread's trace (not its compile)
+    c.split_update = True                # the update as two programs (collect, learn) compiled side by side
     c.keep_checkpoints = 3
     c.tensorboard = True
     # empty: the synthetic library. The training CLI records its --motions here (absolute
