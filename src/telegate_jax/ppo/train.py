@@ -411,6 +411,9 @@ class SplitLowered:
     def __init__(self, collect, learn):
         self.collect, self.learn = collect, learn
 
+    def as_text(self) -> str:
+        return self.collect.as_text() + "\n" + self.learn.as_text()
+
     def compile(self):
         with concurrent.futures.ThreadPoolExecutor(2, thread_name_prefix="update-half") as pool:
             learn = pool.submit(self.learn.compile)
