@@ -84,6 +84,13 @@
 #   bench/gpu.sh solvercap    the env step under Newton and line-search caps, side by side
 #                             (bench/solver_cap_rate.py; VARIANTS "N:L ...", ENVS default
 #                             8192, MOTIONS)
+#   bench/gpu.sh evalcompile  the in-training evaluation compiled after the first update
+#                             against beside the update's compile (--config.eval_compile),
+#                             each a training of UPDATES (default 30, evaluated every
+#                             EVAL_EVERY, default 25) in its own process with an empty
+#                             compilation cache, in the order MODES: seconds from the start
+#                             to the first update and to the first evaluation's end, the
+#                             evaluation's compile, updates 2-5; CONFIG, MOTIONS, TRAIN_ARGS
 #   bench/gpu.sh probe        the throughput questions of one short call, in order of
 #                             worth, each cut off so that all end by DEADLINE_S (default 450)
 #                             seconds into the call: the SGD step and rollout forwards at
@@ -361,6 +368,31 @@ case "${1:-}" in
           --updates "${UPDATES:-3}" ${TRAIN_ARGS:-} $args --json "$OUT/xlaflags_$i.json" 2>&1 \
           | drop_warnings | tee -a "$OUT/xlaflags.log" | tail -6
       rm -rf "$cache"
+    done
+    ;;
+  evalcompile)
+    for mode in ${MODES:-after_first_update beside_update}; do
+      run=$PWD/runs/evalcompile_$mode; rm -rf "$run"; cache=$(mktemp -d)
+      stamp "eval_compile=$mode"
+      TELEGATE_JAX_CACHE=$cache python -m telegate_jax.train --config "${CONFIG:-experiments/walk_run.py}" \
+          $(motions_flag) --run_dir "$run" --config.num_updates="${UPDATES:-30}" \
+          --config.eval_every="${EVAL_EVERY:-25}" --config.eval_compile="$mode" --config.checkpoint_every=0 \
+          --config.tensorboard=False ${TRAIN_ARGS:-} 2>&1 | tr '\r' '\n' | drop_warnings | grep -v '^\[' | tail -3
+      rm -rf "$cache"
+      cp "$run/metrics.csv" "$OUT/evalcompile_$mode.csv" 2>/dev/null
+      python - "$run" <<'PY'
+import csv, json, sys
+rows = list(csv.DictReader(open(f"{sys.argv[1]}/metrics.csv")))
+summary = json.load(open(f"{sys.argv[1]}/summary.json"))
+first_eval = next(r for r in rows if r["eval/sr"] != "nan")
+print(f"first update done {60 * float(rows[0]['time/wall_min']):.1f} s after the start "
+      f"(XLA {summary['first_update_parts'].get('compile_s') or float('nan'):.1f} s); first evaluation "
+      f"(update {first_eval['update']}) done {60 * float(first_eval['time/wall_min']):.1f} s, "
+      f"{float(first_eval['time/eval_s']):.1f} s of it; its compile "
+      f"{summary['eval_compile_s'] or float('nan'):.1f} s ({summary['eval_compile']}); updates 2-5 "
+      f"{sum(float(r['time/update_s']) for r in rows[1:5]):.1f} s; last update done "
+      f"{60 * float(rows[-1]['time/wall_min']):.1f} s")
+PY
     done
     ;;
   solvercap)

@@ -210,7 +210,7 @@ def test_train_cli_smoke_run(tmp_path, capsys):
            "--config.num_envs=4", "--config.unroll_length=4", "--config.num_minibatches=2",
            "--config.update_epochs=1", "--config.num_updates=2", "--config.tensorboard=True",
            "--config.checkpoint_every=1", "--config.eval_every=1", "--config.eval_seeds=1",
-           "--config.env.max_episode_steps=30",
+           "--config.env.max_episode_steps=30", "--config.eval_compile=beside_update",
            f"--motions={motions}", "--run_dir=cli"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1200, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -227,6 +227,8 @@ def test_train_cli_smoke_run(tmp_path, capsys):
     assert "; SR " in proc.stdout                             # the in-training evaluation ran
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     assert [r["eval/sr"] != "nan" for r in rows] == [True, True]
+    # --config.eval_compile=beside_update: its compile ran beside the update's
+    assert json.loads((out / "summary.json").read_text())["eval_compile"] == "beside_update"
     assert (out / "metrics.csv").is_file() and any((out / "tb").iterdir())
     # its portable folder continued for no update (README: a GPU run's weights brought
     # back): a full checkpoint for evaluate and export, and a line that says so
@@ -488,6 +490,45 @@ def test_in_training_evaluation_logs_the_evaluate_protocol(setup, compiled, tmp_
     for cat, m in cats.items():
         assert all(f"eval/sr/{cat}" in r for r in rows) and rows[0][f"eval/sr/{cat}"] == "nan"
         assert float(last[f"eval/sr/{cat}"]) == pytest.approx(m["sr"]["mean"])
+
+
+def test_the_evaluation_compiled_from_shapes_beside_the_update_gives_the_same_metrics(setup, compiled):
+    """--config.eval_compile=beside_update: the evaluation's rollout compiles for the
+    parameters' abstract shapes once the update's lowering is done (an event); evaluating
+    the real parameters with it gives what the evaluation compiled after the first update,
+    for the parameters themselves, gives."""
+    import threading
+
+    from telegate_jax.evaluate import in_training
+    from telegate_jax.ppo import train
+
+    cfg, env, agent, lib = setup
+    ecfg = cfg.copy_and_resolve_references()
+    ecfg.eval_every, ecfg.eval_seeds, ecfg.eval_compile = 1, 1, "beside_update"
+    ecfg.env.max_episode_steps = 40   # short evaluation episodes: a cheap CPU test
+    args = (env, agent, ecfg, env.default_params(lib), lib.to_device(), train.make_mesh(), compiled)
+    shapes = runner.init_state(*args, abstract=True)
+    ts = runner.init_state(*args)
+    beside = in_training.TrainingEvaluator(ecfg, agent, lib, compiled=compiled)
+    assert beside.beside_update and not beside.started
+    lowered = threading.Event()
+    beside.start(shapes.params, shapes.normalizer, after=lowered)
+    time.sleep(0.5)
+    assert beside.started and beside._compiled is None   # waits for the update's lowering
+    lowered.set()
+    got = beside(ts.params, ts.normalizer)
+    assert beside._compiled is not None                   # ran the executable built from shapes
+    ecfg.eval_compile = "after_first_update"
+    after = in_training.TrainingEvaluator(ecfg, agent, lib, compiled=compiled)
+    assert not after.beside_update
+    after.start(ts.params, ts.normalizer)
+    want = after(ts.params, ts.normalizer)
+    assert got.keys() == want.keys()
+    np.testing.assert_array_equal([got[k] for k in want], [want[k] for k in want])
+    assert cfg.eval_compile == "after_first_update"    # the default
+    ecfg.eval_compile = "early"
+    with pytest.raises(ValueError, match="eval_compile 'early'"):
+        in_training.TrainingEvaluator(ecfg, agent, lib, compiled=compiled)
 
 
 def test_recipe_switch_moves_only_the_fields_left_at_the_recipe(monkeypatch):

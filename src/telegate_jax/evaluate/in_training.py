@@ -19,15 +19,19 @@ evenly spaced, as the CLI's `--limit`). Metrics, one value per evaluation:
 | eval/sr/CAT, eval/mpjpe_mm/CAT | the same for each motion category CAT the segments hold (e.g. walk, run) |
 
 The first call's compile would stall training: `start` compiles the rollout ahead of
-time in a background thread (the runner starts it once the first update is done, so it
-overlaps the next updates, not the first one's compile; compile only: running a second
-program beside the update's collectives can stall XLA:CPU), and the evaluations
-call that executable; the first one waits for the compile if it is not done.
+time in a background thread, and the evaluations call that executable; the first one
+waits for the compile if it is not done. When it starts is the config's `eval_compile`
+(`compile_beside_update`): `after_first_update` (the default: it overlaps the next
+updates and slows them while it compiles) or `beside_update` (for the parameters' shapes,
+as soon as the training update is lowered, so that it overlaps that update's XLA compile
+and GPU autotuning, for a host with cores to spare). Compile only either way: running a
+second program beside the update's collectives can stall XLA:CPU.
 """
 
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 
@@ -48,6 +52,16 @@ from telegate_jax.evaluate.rollout import (
 )
 
 METRICS = ("eval/sr", "eval/mpjpe_mm", "eval/mpjpe_all_mm", "eval/mpjae", "eval/survived_s")
+EVAL_COMPILE = ("after_first_update", "beside_update")
+
+
+def compile_beside_update(cfg) -> bool:
+    """Whether the evaluation compiles beside the training update's compile (True) or
+    after the first update (False), from the config's `eval_compile`."""
+    mode = cfg.get("eval_compile", EVAL_COMPILE[0])
+    if mode not in EVAL_COMPILE:
+        raise ValueError(f"eval_compile {mode!r}: expected one of {list(EVAL_COMPILE)}")
+    return mode == "beside_update"
 
 
 class TrainingEvaluator:
@@ -55,6 +69,8 @@ class TrainingEvaluator:
 
     def __init__(self, cfg, agent, library, *, compiled: dict | None = None):
         self.settings = Settings(seeds=int(cfg.get("eval_seeds", 2))).validate()
+        # the runner starts the compile beside the update's when this is set
+        self.beside_update = compile_beside_update(cfg)
         per_cat = int(cfg.get("eval_segments_per_category", 0)) or None
         self.segments = limit_segments(library, per_cat)
         self.seg_ids, self.seeds = protocol_envs(self.segments, self.settings.seeds)
@@ -70,6 +86,8 @@ class TrainingEvaluator:
         self._thread = None
         self._compiled = None   # the ahead-of-time executable, once `start` has built it
         self._error = None
+        self.started = False
+        self.compile_s = None   # the background lowering and compile, once done
 
     @property
     def keys(self) -> tuple:
@@ -85,11 +103,18 @@ class TrainingEvaluator:
                             self.seeds, self.batch, progress=False)
         return stats
 
-    def start(self, params, normalizer):
-        """Compile the rollout for these parameters' shapes in a background thread."""
+    def start(self, params, normalizer, after: threading.Event | None = None):
+        """Compile the rollout for these parameters' shapes (arrays, or `jax.ShapeDtypeStruct`s
+        before the parameters exist) in a background thread, once `after` is set if given
+        (the training update's lowering: this thread's tracing would hold the GIL that it
+        needs)."""
         def compile_ahead(*args):
             try:
+                if after is not None:
+                    after.wait()
+                t0 = time.monotonic()
                 self._compiled = self.fn.lower(*args).compile()
+                self.compile_s = time.monotonic() - t0
             except Exception as exc:  # re-raised by the first evaluation
                 self._error = exc
 
@@ -97,6 +122,7 @@ class TrainingEvaluator:
                                        self.seeds, self.batch))
         self._thread = threading.Thread(target=compile_ahead, args=args, name="eval-compile", daemon=True)
         self._thread.start()
+        self.started = True
 
     def close(self):
         """Wait for the background compile: a thread left inside XLA's compiler when the

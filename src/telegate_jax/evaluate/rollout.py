@@ -226,8 +226,17 @@ def _placement(split: bool):
 
 
 def _put(tree, split: bool):
+    """The arrays of `tree` placed as `_placement` says; `jax.ShapeDtypeStruct` leaves (a
+    compile ahead of the arrays, `TrainingEvaluator.start`) get that placement as their
+    sharding, whatever sharding they had in training."""
     where = _placement(split)
-    return tree if where is None else jax.device_put(tree, where)
+
+    def put(x):
+        if isinstance(x, jax.ShapeDtypeStruct):
+            return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=where)
+        return x if where is None else jax.device_put(x, where)
+
+    return jax.tree.map(put, tree)
 
 
 def chunk_inputs(params, normalizer, env_params, dlib, seg_ids, seeds, batch: int, trace_envs=()):

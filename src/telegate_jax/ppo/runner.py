@@ -103,7 +103,7 @@ def _update_key(cfg, env, agent, mesh) -> tuple:
     for field in ("num_updates", "checkpoint_every", "keep_checkpoints", "tensorboard", "name",
                   "eval_every", "eval_seeds", "eval_segments_per_category", "max_wall_minutes",
                   "motions", "motions_fps", "motions_category", "compile_ahead",
-                  "ahead_trace_first"):
+                  "ahead_trace_first", "eval_compile"):
         if field in shape_cfg:
             shape_cfg[field] = None  # host-side settings: no effect on the compiled update
     return (id(env), id(agent), tuple(d.id for d in mesh.devices.flat),
@@ -336,6 +336,7 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
     key = _update_key(cfg, env, agent, mesh)
     update_fn = compiled.get(key) if compiled is not None else None
     ahead = None
+    eval_compile = None   # when the evaluation compiled, for the summary
     if update_fn is None and cfg.get("compile_ahead", False) and not agent.frozen_keys:
         # the update compiles in a thread for the state's shapes while the setup below
         # compiles and runs the reset and the inits (XLA's compiler releases the GIL).
@@ -349,6 +350,11 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
             # them it shares the GIL with them; alone it ends sooner, and XLA's compile,
             # which releases the GIL, then overlaps the setup
             ahead.lowered.wait()
+        if evaluator is not None and cfg.get("eval_every", 0) and getattr(evaluator, "beside_update", False):
+            # the evaluation's XLA compile beside the update's, not after the first update
+            # where it slows the next ones and the first evaluation waits for it
+            evaluator.start(ts_shapes.params, ts_shapes.normalizer, after=ahead.lowered)
+            eval_compile = "beside_update"
         setup["ahead_s"] = time.monotonic() - t0
     ts = init_state(env, agent, cfg, env_params, dlib, mesh, compiled, timings=setup)
     t0 = time.monotonic()
@@ -434,11 +440,12 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
                     first_parts = ahead.parts(dt)
                 if not quiet:
                     sys.stderr.write(first_update_line(dt, first_parts) + "\n")
-                if eval_every:
+                if eval_every and not getattr(evaluator, "started", False):
                     # the evaluation compiles in a thread from here on, while the GPU runs
                     # the next updates; started before, its tracing (which holds the GIL)
                     # and its compile would compete with the first update's own
                     evaluator.start(ts.params, ts.normalizer)
+                    eval_compile = "after_first_update"
             u = int(ts.update)
             metrics = {"update": u, "env_steps": u * steps_per_update,
                        "time/update_s": dt, "time/steps_per_s": steps_per_update / dt,
@@ -473,7 +480,7 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
         signal.signal(signal.SIGINT, previous)
         if ahead is not None:
             ahead.wait(raise_error=False)
-        if eval_every:
+        if eval_every or getattr(evaluator, "started", False):
             evaluator.close()
         logger.close()
         checkpointer.close()
@@ -487,6 +494,7 @@ def run(cfg, env, agent, library, run_dir, *, resume=False, init_from=None, mesh
                "interrupted": stop["flag"], "first_update_s": compile_s,
                "first_update_parts": first_parts, "setup_s": setup,
                "wall_s": time.monotonic() - t_start, "wall_min": wall_min(), "eval_s": eval_s,
+               "eval_compile": eval_compile, "eval_compile_s": getattr(evaluator, "compile_s", None),
                "run_dir": str(run_dir),
                "checkpoint": str(checkpointer.directory / str(int(ts.update))),
                "portable": str(run_dir / "portable"),

@@ -228,6 +228,9 @@ def expert_config(groups=("walk_run",), name="expert", recipe=recipes.DEFAULT):
     c.eval_every = 25
     c.eval_seeds = 2
     c.eval_segments_per_category = 0
+    # when the evaluation compiles (evaluate.in_training.EVAL_COMPILE): after the first
+    # update, or `beside_update`'s compile (bench/README.md §3)
+    c.eval_compile = "after_first_update"
     c.recipe = recipe
     recipes.apply(c, recipe)
     if FLOOR_GROUP in groups:
