@@ -125,8 +125,8 @@ def test_compare_puts_runs_side_by_side_at_their_evaluated_updates(tmp_path, cap
     assert "| E_mpjpe (mm), three_epochs | - | - | - | - |" in lines     # no such column
     assert "| minutes, two_epochs | 2.5 | - | 3.5 | 4.5 |" in lines
     # updates 3..6 of run a: time/update_s 3, 4, 5, 6 (median 4.5); body error 7.5 cm
-    assert "| two_epochs | 6 | 4.50 | 1.00e-03 | 0.0100 | 0.200 | 0.300 | 7.50 |" in lines
-    assert "| three_epochs | 3 | - | - | - | - | - | 7.50 |" in lines
+    assert "| two_epochs | 6 | 4.50 | 1.00e-03 | 0.0100 | 0.200 | 0.300 | 7.50 | 1.00e-03 |" in lines
+    assert "| three_epochs | 3 | - | - | - | - | - | 7.50 | - |" in lines
     assert plots.compare_tables([tmp_path / "two_epochs"], every=4).splitlines()[0] == "| update | 4 |"
     # the CLI: a run without any evaluation, or with no metrics, is a one-line error
     _write_run(tmp_path / "none", _rows([0.9, 0.8]))
@@ -136,3 +136,39 @@ def test_compare_puts_runs_side_by_side_at_their_evaluated_updates(tmp_path, cap
     assert str(tmp_path / "missing" / "metrics.csv") in capsys.readouterr().err
     assert plots.main(["compare", str(tmp_path / "two_epochs"), "--every", "2"]) == 0
     assert "| update | 2 | 4 | 6 |" in capsys.readouterr().out
+
+
+def test_compare_reports_the_peak_learning_rate_over_every_update(tmp_path):
+    # a rate that ran to its cap early and came back: invisible in the medians from update
+    # 3 on, it is the peak column's
+    rows = _rows([0.9] * 6, sr_every=2)
+    for r, lr in zip(rows, [1e-3, 1e-2, 2e-3, 1e-3, 1e-3, 1e-3], strict=True):
+        r["opt/learning_rate"] = lr
+    _write_run(tmp_path / "ran_away", rows)
+    (line,) = [ln for ln in plots.compare_tables([tmp_path / "ran_away"], since=3).splitlines()
+               if ln.startswith("| ran_away |")]
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert cells[3] == "1.00e-03" and cells[-1] == "1.00e-02"
+
+
+def test_the_optimiser_figure_plots_each_run_s_figures_on_log_axes_with_the_guides(tmp_path):
+    rows = _rows([0.9] * 4)
+    for i, r in enumerate(rows):
+        r.update({"opt/learning_rate": 1e-3 * 1.5 ** i, "ppo/approx_kl": 0.004,
+                  "loss/value": 0.1 * (i + 1), "opt/grad_norm": float("nan") if i == 0 else 2.0})
+    _write_run(tmp_path / "a", rows)
+    _write_run(tmp_path / "b", rows[:2])
+    fig = plots.optimiser_figure([tmp_path / "a", tmp_path / "b"], lr_max=3e-3, desired_kl=0.01)
+    lr = _axis(fig, "learning rate")
+    assert lr.get_yscale() == "log"
+    a_line, b_line, cap = lr.lines
+    assert list(a_line.get_xdata()) == [1, 2, 3, 4]
+    assert list(a_line.get_ydata()) == pytest.approx([1e-3, 1.5e-3, 2.25e-3, 3.375e-3])
+    assert len(b_line.get_xdata()) == 2 and list(cap.get_ydata()) == [3e-3, 3e-3]
+    assert [ln.get_label() for ln in _axis(fig, "KL").lines] == ["a", "b", "target"]
+    # a missing value (nan) is left out, not drawn as a gap at 0 on a log axis
+    assert list(_axis(fig, "gradient norm").lines[0].get_xdata()) == [2, 3, 4]
+    out = tmp_path / "opt.png"
+    assert plots.main(["optimiser", str(tmp_path / "a"), "--out", str(out), "--lr-max", "3e-3"]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert plots.main(["optimiser", str(tmp_path / "missing"), "--out", str(out)]) == 2

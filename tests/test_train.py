@@ -556,6 +556,7 @@ def test_recipe_switch_moves_only_the_fields_left_at_the_recipe(monkeypatch):
     assert (back.gamma, back.penalty_ramp_start, back.penalty_ramp_updates) == (0.97, 1.0, 0)
     assert not back.action_rate_noise_offset and back.update_epochs == 4
     assert back.num_envs == 32768 and back.lr_schedule == "constant"
+    assert (horizon.lr_max, back.lr_max) == (3e-3, 1e-2)
     paper = expert.expert_config(recipe="paper")
     assert (paper.num_envs, paper.num_minibatches, paper.learning_rate) == (32768, 32, 3e-4)
     # the fall and get-up motions lie on the floor: the whole scene, whatever the recipe,
@@ -581,6 +582,11 @@ def test_adaptive_kl_schedule_moves_the_learning_rate_by_the_policy_change():
     # the update's first minibatch: its KL is rounding (not exactly 0 at TF32), no rise
     assert float(train.adapt_learning_rate(lr, 1e-6, cfg, first=True)) == pytest.approx(1e-3)
     assert float(train.adapt_learning_rate(lr, 0.05, cfg, first=True)) == pytest.approx(1e-3 / 1.5)
+    # the cap: the recipe's 3e-3 (a rate run to 1e-2 collapsed the policy's std on GPU runs)
+    assert cfg.lr_max == 3e-3
+    assert float(train.adapt_learning_rate(jax.numpy.float32(2.5e-3), 1e-4, cfg)) == pytest.approx(3e-3)
+    cfg.lr_max = 1e-2
+    assert float(train.adapt_learning_rate(jax.numpy.float32(2.5e-3), 1e-4, cfg)) == pytest.approx(3.75e-3)
     assert float(train.adapt_learning_rate(jax.numpy.float32(1e-2), 1e-4, cfg)) == pytest.approx(1e-2)
 
 

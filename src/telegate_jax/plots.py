@@ -1,7 +1,10 @@
 """Plots of training runs. `python -m telegate_jax.plots learning-curve RUN [RUN ...] --out x.png`;
 `python -m telegate_jax.plots compare RUN [RUN ...]` prints the same runs side by side as
 markdown tables (SR, E_mpjpe and minutes at each evaluated update; the optimiser's
-medians), what a recipe comparison reports. A RUN is a run folder or a metrics.csv.
+medians), what a recipe comparison reports; `python -m telegate_jax.plots optimiser RUN
+[RUN ...] --out x.png` draws the optimiser's figures against updates (learning rate, KL,
+value loss, gradient norm), where an adaptive-KL schedule that ran away shows. A RUN is a
+run folder or a metrics.csv.
 
 The learning curve shows, against env steps, the mean length of episodes that ended,
 the per-step tracking reward, the mean tracked-body error (cm) and the failure share of
@@ -144,6 +147,45 @@ def learning_curve(run_dirs, out) -> Path:
     return _save(learning_curve_figure(run_dirs), out)
 
 
+# the optimiser's figures, each on a log axis: (key, title)
+OPTIMISER_PANELS = (("opt/learning_rate", "learning rate"),
+                    ("ppo/approx_kl", "KL, rollout policy to the updated one"),
+                    ("ppo/clip_fraction", "clip fraction"),
+                    ("loss/value", "value loss"),
+                    ("opt/grad_norm", "gradient norm before clipping"),
+                    ("policy/std", "policy std (mean over joints)"))
+
+
+def optimiser_figure(run_dirs, lr_max=None, desired_kl=None):
+    """The optimiser's figures against updates, one line per run (2 x 3 panels, log axes),
+    with `lr_max` and `desired_kl` as dotted lines where given. A schedule that ran away
+    reads at once: the rate pinned at its cap while the KL stays under target, the
+    critic's loss rising and the policy's std falling fast."""
+    fig, axes = _pyplot().subplots(2, 3, figsize=(15, 7))
+    for run in run_dirs:
+        m = read_metrics(run)
+        for ax, (key, _) in zip(axes.flat, OPTIMISER_PANELS, strict=True):
+            pts = [(u, v) for u, v in zip(m["update"], m.get(key, [])) if math.isfinite(v) and v > 0]
+            if pts:
+                ax.plot([p[0] for p in pts], [p[1] for p in pts], lw=1, label=run_name(run))
+    for ax, (key, title) in zip(axes.flat, OPTIMISER_PANELS, strict=True):
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("update")
+        ax.grid(alpha=0.3)
+        if ax.lines:
+            ax.set_yscale("log")
+        guide = {"opt/learning_rate": (lr_max, "lr_max"), "ppo/approx_kl": (desired_kl, "target")}.get(key)
+        if guide and guide[0]:
+            ax.axhline(guide[0], color="k", ls=":", lw=1, label=guide[1])
+    axes[0, 0].legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def optimiser(run_dirs, out, lr_max=None, desired_kl=None) -> Path:
+    return _save(optimiser_figure(run_dirs, lr_max, desired_kl), out)
+
+
 # ---------------------------------------------------------------- run comparison
 
 # the optimiser's settle point, a recipe comparison's second table: (column, key, scale, format)
@@ -182,15 +224,18 @@ def compare_tables(runs, every: int = 0, since: int = 50) -> str:
             col = m.get(key)
             cells = [_fmt(col[rows_at[u]] * scale, ".1f") if col and u in rows_at else "-" for u in updates]
             lines.append(f"| {label}, {name} | " + " | ".join(cells) + " |")
-    lines += ["", f"Medians from update {since} on:", "",
-              "| run | updates | " + " | ".join(c[0] for c in MEDIAN_KEYS) + " |",
-              "|---|---:|" + "---:|" * len(MEDIAN_KEYS)]
+    lines += ["", f"Medians from update {since} on (the peak learning rate: over every update):", "",
+              "| run | updates | " + " | ".join(c[0] for c in MEDIAN_KEYS) + " | peak learning rate |",
+              "|---|---:|" + "---:|" * (len(MEDIAN_KEYS) + 1)]
     for name, m in ms:
         keep = [i for i, u in enumerate(m["update"]) if u >= since]
         cells = []
         for _, key, scale, fmt in MEDIAN_KEYS:
             vals = [m[key][i] for i in keep if key in m and math.isfinite(m[key][i])]
             cells.append(_fmt(statistics.median(vals) * scale if vals else None, fmt))
+        # a schedule that ran away early shows here, not in the medians
+        rates = [v for v in m.get("opt/learning_rate", []) if math.isfinite(v)]
+        cells.append(_fmt(max(rates) if rates else None, ".2e"))
         lines.append(f"| {name} | {int(m['update'][-1])} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -324,10 +369,17 @@ def main(argv=None) -> int:
     c.add_argument("runs", nargs="+", help="run folders or metrics.csv files")
     c.add_argument("--every", type=int, default=0, help="only evaluated updates that are multiples of this")
     c.add_argument("--since", type=int, default=50, help="the medians' first update (default 50)")
+    o = sub.add_parser("optimiser", help="the optimiser's figures against updates, one or more runs")
+    o.add_argument("runs", nargs="+", help="run folders or metrics.csv files")
+    o.add_argument("--out", required=True)
+    o.add_argument("--lr-max", type=float, default=None, help="draw this learning-rate cap")
+    o.add_argument("--desired-kl", type=float, default=None, help="draw this KL target")
     args = p.parse_args(argv)
     try:
         if args.command == "compare":
             print(compare_tables(args.runs, args.every, args.since), end="")
+        elif args.command == "optimiser":
+            print(f"wrote {optimiser(args.runs, args.out, args.lr_max, args.desired_kl)}")
         else:
             print(f"wrote {learning_curve(args.runs, args.out)}")
     except (FileNotFoundError, ValueError) as exc:

@@ -12,6 +12,7 @@ BeyondMimic (README, "Training recipes", has the measurements):
 | num_envs x unroll_length | 32768 x 20 | 8192 x 24 | ~4x more policy updates a minute |
 | update_epochs x num_minibatches | 4 x 32 | 5 x 4 | 20 large steps, not 128 small ones |
 | learning_rate, lr_schedule | 3e-4 constant | 1e-3 adaptive KL (0.01) | the step follows the policy |
+| lr_max | 1e-2 (unused) | 3e-3 | a rate that ran to 1e-2 collapsed the policy's std |
 | env.profile | default (2 ms x 10) | fast (5 ms x 4) | 2.5x the physics rate |
 | env.start_frame | first | uniform | every phase practised at once |
 | net_precision (GPU) | float32 | tensorfloat32 | tensor cores for the networks |
@@ -22,6 +23,13 @@ BeyondMimic (README, "Training recipes", has the measurements):
 
 The vae_dtype, vae_recon_fraction and contacts rows together: 1.54x the training rate on
 dance_fight (H200) and the same curve per env step.
+
+lr_max: every dance_fight run whose adaptive-KL rate reached a cap of 1e-2 in its first
+updates (3 of 11, among them `fast_horizon` itself on an H100) saw its policy's std fall
+to ~0.21 by update 200 and learned a fraction as much (SR 1-6 % at update 200, against
+10-38 % in the other 8). Those 8 peaked at 1.5-7.4e-3 and spent at most 13 updates each
+above 3e-3; the walk_run runs peaked at 1.2-3.1e-3. The cap of 3e-3 keeps the rate where the good
+runs stayed (bench/README.md §1, "... the learning rate's cap").
 
 `fast_horizon` (experiments/dance_fight.py's) is `fast` with four more changes:
 
@@ -66,13 +74,13 @@ RECIPES = {
               "env.profile": "default", "env.start_frame": "first", "env.solver_ls_iterations": 0,
               "vae_dtype": "float32", "vae_recon_fraction": 1.0, "env.contacts": "whole",
               "gamma": 0.97, "penalty_ramp_start": 1.0, "penalty_ramp_updates": 0,
-              "action_rate_noise_offset": False},
+              "action_rate_noise_offset": False, "lr_max": 1e-2},
     "fast": {"num_envs": 8192, "unroll_length": 24, "update_epochs": 5, "num_minibatches": 4,
              "learning_rate": 1e-3, "lr_schedule": "adaptive_kl", "net_precision": "tensorfloat32",
              "env.profile": "fast", "env.start_frame": "uniform", "env.solver_ls_iterations": 6,
              "vae_dtype": "bfloat16", "vae_recon_fraction": 0.25, "env.contacts": "lower_legs",
              "gamma": 0.97, "penalty_ramp_start": 1.0, "penalty_ramp_updates": 0,
-             "action_rate_noise_offset": False},
+             "action_rate_noise_offset": False, "lr_max": 3e-3},
 }
 # `fast` with a 2 s horizon, the penalties ramped in, the action-rate penalty's noise
 # share added back and 2 epochs: more SR a minute on dance_fight in its first 20 minutes,
