@@ -2,10 +2,12 @@
 walks and runs it never saw in the numpy teleop loop (CPU MuJoCo, the export's physics
 step and PD law) with `opt.iterations` (Newton) capped at each of `--caps`, then with
 `opt.ls_iterations` (the line search inside each Newton iteration) capped at each of
-`--ls-caps` under the scene's Newton cap.
+`--ls-caps` under the scene's Newton cap. `--policy models/dance_fight --motions DIR`
+replays a folder of clip files instead (any format `telegate_jax.motion` reads; `--fps`
+for CSVs), e.g. the G1 Moves clips that expert trained on.
 
     python bench/solver_quality.py [--caps 4 3 2 1] [--ls-caps 8 4 2] [--minutes 1.0]
-        [--seed 7] [--version 1] [--json FILE]
+        [--seed 7] [--version 1] [--policy DIR] [--motions DIR [--fps F]] [--json FILE]
 
 Why: under `vmap`, MJX's solver loop runs until the slowest env of the batch converged,
 so per-env randomised models pay the cap (4) where identical robots stop after ~2
@@ -66,13 +68,18 @@ def main(argv=None) -> int:
     p.add_argument("--policy", default=str(MODEL))
     p.add_argument("--version", type=int, default=VERSION,
                    help=f"the synthetic generator's version, one of {VERSIONS}")
+    p.add_argument("--motions", help="a folder of clips to replay instead of synthetic walks and runs")
+    p.add_argument("--fps", type=float, default=None, help="the CSV clips' frame rate (with --motions)")
     p.add_argument("--json")
     args = p.parse_args(argv)
     policy = deploy.load_policy(args.policy)
-    with tempfile.TemporaryDirectory() as tmp:
-        generate_library(tmp, minutes=args.minutes, seed=args.seed, categories=["walk", "run"], workers=1,
-                         version=args.version)
-        clips = [formats.load_clip(f) for f in sorted(Path(tmp).glob("*.npz"))]
+    if args.motions:
+        clips = [formats.load_clip(f, fps=args.fps) for f in formats.list_motion_files([args.motions])]
+    else:
+        with tempfile.TemporaryDirectory() as tmp:
+            generate_library(tmp, minutes=args.minutes, seed=args.seed, categories=["walk", "run"],
+                             workers=1, version=args.version)
+            clips = [formats.load_clip(f) for f in sorted(Path(tmp).glob("*.npz"))]
     scene_cap = loop.Simulator(policy.meta).model.opt.iterations
     variants = [(cap, None) for cap in args.caps] + [(scene_cap, ls) for ls in args.ls_caps]
     rows = [replay(policy, clip, cap, ls) for cap, ls in variants for clip in clips]

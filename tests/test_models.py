@@ -145,6 +145,25 @@ def test_solver_quality_bench_replays_under_each_cap(capsys):
     assert all(abs(float(r[5])) <= 200 for r in rows), rows         # lag (ms)
 
 
+def test_solver_quality_bench_replays_a_folder_of_clips(tmp_path, capsys):
+    """--motions: the folder's own clips are replayed (a row per file-name group), not
+    synthetic ones; a missing folder is the motion loader's error, naming it."""
+    from conftest import bench_module
+
+    generate_library(tmp_path / "synth", minutes=0.1, seed=3, categories=["walk"], workers=1)
+    first = sorted((tmp_path / "synth").glob("*.npz"))[0]
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / f"X_{first.name}").write_bytes(first.read_bytes())
+    module = bench_module("solver_quality")
+    assert module.main(["--motions", str(tmp_path / "mine"), "--caps", "4"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("1 clips")
+    groups = [ln.split("|")[3].strip() for ln in out.splitlines() if ln.startswith("| 4 |")]
+    assert groups == ["X", "all"]
+    with pytest.raises(formats.MotionFormatError, match="nowhere"):
+        module.main(["--motions", str(tmp_path / "nowhere"), "--caps", "4"])
+
+
 def test_solver_accuracy_bench_is_exact_at_the_converged_caps_and_worse_below(capsys):
     """bench/solver_accuracy.py: the converged caps reproduce the reference exactly; one
     Newton iteration with one line-search step lands measurably further from it."""
