@@ -29,7 +29,8 @@ updates (3 of 11, among them `fast_horizon` itself on an H100) saw its policy's 
 to ~0.21 by update 200 and learned a fraction as much (SR 1-6 % at update 200, against
 10-38 % in the other 8). Those 8 peaked at 1.5-7.4e-3 and spent at most 13 updates each
 above 3e-3; the walk_run runs peaked at 1.2-3.1e-3. The cap of 3e-3 keeps the rate where the good
-runs stayed (bench/README.md §1, "... the learning rate's cap").
+runs stayed (bench/README.md §1, "... the learning rate's cap"). With it the same
+dance_fight command on an H100 (21.9 % at 20 minutes under 1e-2) had SR 80.9 % at 17.9 minutes.
 
 `fast_horizon` (experiments/dance_fight.py's) is `fast` with four more changes:
 
