@@ -12,7 +12,8 @@
 #                             chex and tensorstore) and write .whl/prelude.sh, which installs
 #                             them into /tmp/site, puts src/ on the path and sets
 #                             JAX_DEFAULT_MATMUL_PRECISION=highest
-#   bench/gpu.sh trainrate    physics, env and training rates of CONFIG from one process
+#   bench/gpu.sh trainrate    physics, env (randomised and nominal models) and training
+#                             rates of CONFIG from one process
 #                             (bench/train_rate.py; TRAIN_ARGS: its --set/--num-envs flags)
 #   bench/gpu.sh track        train (first call) or resume (later calls on the same warm
 #                             machine) the run runs/$RUN_NAME until DEADLINE_S seconds into

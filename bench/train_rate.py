@@ -5,7 +5,8 @@
 
 At the config's env count, physics profile and contact set it times, one after the other on the same
 device: the bare MJX physics of the env's model (identical standing robots), the env step with zero actions
-(`TrackingEnv.step_batch`), and `--updates` training updates after one untimed update
+(`TrackingEnv.step_batch`), the same with every env on the shared nominal model (what the
+per-env randomised models cost), and `--updates` training updates after one untimed update
 (the compile). It prints env steps/s for each, training / env and training / physics,
 and splits a training update into the env's share (its steps at the env rate) and the
 rest (the networks' forwards during the rollout and the PPO + VAE learning). It measures;
@@ -69,6 +70,11 @@ def measure(cfg, library, updates: int, log=print, training_only=False) -> dict:
         rate, compile_s, _ = bench.bench_env(env, library, n, 4 * steps)
         out.update(env=rate, env_compile_s=compile_s)
         log(f"  env     {rate:,.0f} env steps/s (compile {compile_s:.1f} s)")
+        rate, compile_s, _ = bench.bench_env(env, library, n, 4 * steps, nominal=True)
+        out.update(env_nominal=rate, env_nominal_compile_s=compile_s,
+                   randomization_cost=rate / out["env"] - 1.0)
+        log(f"  env, shared nominal model {rate:,.0f} env steps/s (compile {compile_s:.1f} s): "
+            f"the per-env models cost {100 * out['randomization_cost']:.1f} %")
     train_cfg = cfg.copy_and_resolve_references()
     train_cfg.num_updates, train_cfg.checkpoint_every = updates + 1, 0
     train_cfg.eval_every, train_cfg.tensorboard, train_cfg.max_wall_minutes = 0, False, 0.0
@@ -110,6 +116,9 @@ def table(r: dict) -> str:
         "|---|---:|",
         f"| physics (identical envs) | {r['physics']:,.0f} |",
         f"| env step (zero actions) | {r['env']:,.0f} |",
+        *([f"| env step, every env the nominal model | {r['env_nominal']:,.0f} |",
+           f"| per-env models' cost (nominal / randomised - 1) | {100 * r['randomization_cost']:.1f} % |"]
+          if "env_nominal" in r else []),
         f"| training | {r['training']:,.0f} |",
         f"| training / env | {r['training_over_env']:.2f} |",
         f"| training / physics | {r['training_over_physics']:.2f} |",

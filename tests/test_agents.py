@@ -60,10 +60,21 @@ def test_broadcast_attention_computes_the_einsum_attention():
     g_einsum, g_broadcast = flat(jax.grad(loss(einsum))(params)), flat(jax.grad(loss(broadcast))(params))
     assert float(jnp.linalg.norm(g_einsum)) > 0
     assert float(jnp.linalg.norm(g_einsum - g_broadcast) / jnp.linalg.norm(g_einsum)) < 1e-5
+    # with the bfloat16 VAE (the fast recipes'): as close to float32's VAE as einsum is
+    rel = lambda a, b: float(jnp.linalg.norm(a - b) / jnp.linalg.norm(a))  # noqa: E731
+    bf16 = {a: vae_lib.VAE(encoder=vae_lib.Encoder(attention=a, dtype="bfloat16"),
+                           decoder=vae_lib.Decoder(attention=a, dtype="bfloat16"))
+            for a in ("einsum", "broadcast")}
+    out32 = einsum.apply(params, hist, eps)
+    err = {a: [rel(x, y) for x, y in zip(out32, m.apply(params, hist, eps))] for a, m in bf16.items()}
+    for e_einsum, e_broadcast in zip(err["einsum"], err["broadcast"]):   # mu, log sigma, z, recon
+        assert e_broadcast <= 1.25 * e_einsum + 1e-6
+    g_bf16 = {a: flat(jax.grad(loss(m))(params)) for a, m in bf16.items()}
+    assert rel(g_einsum, g_bf16["broadcast"]) <= 1.25 * rel(g_einsum, g_bf16["einsum"])
     with pytest.raises(ValueError):
         vae_lib.broadcast_attention(hist, hist, hist, mask=jnp.ones((16, 5, 5), bool))
     cfg = expert.expert_config()
-    cfg.vae_attention = "broadcast"
+    assert cfg.vae_attention == "broadcast" and expert.expert_config(recipe="paper").vae_attention == "einsum"
     assert expert.make_agent(cfg).vae.encoder.attention == "broadcast"
     cfg.vae_attention = "flash"
     with pytest.raises(ValueError, match="vae_attention 'flash'"):

@@ -279,6 +279,9 @@ def test_train_rate_benchmark_reports_physics_env_and_training_from_one_process(
     r = json.loads(out.read_text())
     assert r["physics"] > 0 and r["env"] > 0 and r["training"] > 0
     assert r["training_over_env"] == pytest.approx(r["training"] / r["env"])
+    # the env again with every env on the shared nominal model: the per-env models' cost
+    assert r["env_nominal"] > 0
+    assert r["randomization_cost"] == pytest.approx(r["env_nominal"] / r["env"] - 1.0)
     assert r["env_share_of_update_s"] + r["networks_share_of_update_s"] == pytest.approx(r["update_s"])
     # the physics runs the env's own model: the default recipe's lower legs' contacts, not
     # the whole scene's, so the training / env / physics rates compare like for like

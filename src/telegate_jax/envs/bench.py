@@ -245,13 +245,16 @@ def bench_physics(model, num_envs, substeps, steps):
     return num_envs * steps / run_s, prog.compile_s, ncon
 
 
-def bench_env(env: TrackingEnv, library, num_envs, steps, seed=0):
-    """(env steps/s, compile s, done share per step) of `TrackingEnv.step_batch`."""
+def bench_env(env: TrackingEnv, library, num_envs, steps, seed=0, nominal=False):
+    """(env steps/s, compile s, done share per step) of `TrackingEnv.step_batch`;
+    `nominal`: every env steps the shared nominal model (`nominal_model`), so the rate
+    against the default's is what the per-env randomised models cost."""
     params = env.default_params(library)
     lib = library.to_device()
     state = jax.jit(lambda p, L, k: env.reset_batch(p, L, k, num_envs))(
         params, lib, jax.random.PRNGKey(seed))
-    prog = Program("env", env_rollout(env, steps), params, lib, state).compile()
+    prog = Program("env", env_rollout(env, steps), params, lib, state,
+                   context=nominal_model() if nominal else None).compile()
     (_, done_rate), run_s = _time(prog.compiled, params, lib, state)
     return num_envs * steps / run_s, prog.compile_s, float(done_rate.mean())
 
