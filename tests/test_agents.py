@@ -74,7 +74,12 @@ def test_broadcast_attention_computes_the_einsum_attention():
     with pytest.raises(ValueError):
         vae_lib.broadcast_attention(hist, hist, hist, mask=jnp.ones((16, 5, 5), bool))
     cfg = expert.expert_config()
-    assert cfg.vae_attention == "broadcast" and expert.expert_config(recipe="paper").vae_attention == "einsum"
+    # the fast recipes' `auto`: broadcast on a GPU, einsum on a CPU (which compiles it slower)
+    assert cfg.vae_attention == "auto" and expert.expert_config(recipe="paper").vae_attention == "einsum"
+    assert [vae_lib.attention_for_backend("auto", b) for b in ("gpu", "cpu")] == ["broadcast", "einsum"]
+    assert vae_lib.attention_for_backend("broadcast", "cpu") == "broadcast"
+    assert expert.make_agent(cfg).vae.encoder.attention == vae_lib.attention_for_backend("auto")
+    cfg.vae_attention = "broadcast"
     assert expert.make_agent(cfg).vae.encoder.attention == "broadcast"
     cfg.vae_attention = "flash"
     with pytest.raises(ValueError, match="vae_attention 'flash'"):

@@ -51,6 +51,15 @@ def broadcast_attention(query, key, value, bias=None, mask=None, **_):
 
 
 ATTENTION = {"einsum": nn.dot_product_attention, "broadcast": broadcast_attention}
+
+
+def attention_for_backend(name: str, backend: str | None = None) -> str:
+    """`auto`: `broadcast` on a GPU (~3 % off a training update there) and `einsum`
+    elsewhere (the same speed on a CPU, where XLA compiles the broadcast form ~2.5x
+    slower: bench/README.md section 3); any other name as given."""
+    if name != "auto":
+        return name
+    return "broadcast" if (backend or jax.default_backend()) == "gpu" else "einsum"
 DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
 
 

@@ -41,8 +41,10 @@ class ExpertAgent:
     def __init__(self, *, init_std=0.3, use_vae=True, recon_weight=0.5,
                  kl_weight=5e-4, action_dim=29, attention="einsum", vae_dtype="float32",
                  recon_fraction=1.0):
+        attention = vae_lib.attention_for_backend(attention)
         if attention not in vae_lib.ATTENTION:
-            raise ValueError(f"vae_attention {attention!r}: expected one of {sorted(vae_lib.ATTENTION)}")
+            raise ValueError(f"vae_attention {attention!r}: expected auto or one of "
+                             f"{sorted(vae_lib.ATTENTION)}")
         vae_lib.compute_dtype(vae_dtype)  # a clear error for an unknown name
         if not 0.0 < recon_fraction <= 1.0:
             raise ValueError(f"vae_recon_fraction {recon_fraction!r}: expected a fraction in (0, 1]")
@@ -202,7 +204,7 @@ def expert_config(groups=("walk_run",), name="expert", recipe=recipes.DEFAULT):
     c.use_vae = True
     c.recon_weight = 0.5
     c.kl_weight = 5e-4
-    c.vae_attention = "einsum"           # how the VAE computes attention (nets.vae.ATTENTION)
+    c.vae_attention = "einsum"           # how the VAE computes attention (nets.vae.ATTENTION, or auto)
     c.vae_dtype = "float32"              # the VAE's activations: float32 or bfloat16 (nets.vae)
     c.vae_recon_fraction = 1.0           # < 1: the reconstruction loss on that share of each minibatch
     c.init_std = 0.3

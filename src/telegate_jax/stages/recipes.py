@@ -18,7 +18,7 @@ BeyondMimic (README, "Training recipes", has the measurements):
 | net_precision (GPU) | float32 | tensorfloat32 | tensor cores for the networks |
 | env.solver_ls_iterations | 0 (the scene's 8) | 6 | same solves (4 of 1,600 differ), ~1.1x env step |
 | vae_dtype | float32 | bfloat16 | the VAE is 91 % of the learning FLOPs; float32 parameters |
-| vae_attention | einsum | broadcast | the same attention, fused elementwise: ~3 % off an update (H200) |
+| vae_attention | einsum | auto | broadcast sums on a GPU (the same attention, ~3 % off an update on an H200), einsum on a CPU |
 | vae_recon_fraction | 1.0 | 0.25 | the decoder on a random quarter of each minibatch (unbiased) |
 | env.contacts | whole | lower_legs | only the soles' and shins' floor pairs (and self contacts) |
 
@@ -81,7 +81,7 @@ RECIPES = {
     "fast": {"num_envs": 8192, "unroll_length": 24, "update_epochs": 5, "num_minibatches": 4,
              "learning_rate": 1e-3, "lr_schedule": "adaptive_kl", "net_precision": "tensorfloat32",
              "env.profile": "fast", "env.start_frame": "uniform", "env.solver_ls_iterations": 6,
-             "vae_dtype": "bfloat16", "vae_attention": "broadcast", "vae_recon_fraction": 0.25,
+             "vae_dtype": "bfloat16", "vae_attention": "auto", "vae_recon_fraction": 0.25,
              "env.contacts": "lower_legs",
              "gamma": 0.97, "penalty_ramp_start": 1.0, "penalty_ramp_updates": 0,
              "action_rate_noise_offset": False, "lr_max": 3e-3},
