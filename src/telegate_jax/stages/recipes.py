@@ -18,7 +18,7 @@ BeyondMimic (README, "Training recipes", has the measurements):
 | net_precision (GPU) | float32 | tensorfloat32 | tensor cores for the networks |
 | env.solver_ls_iterations | 0 (the scene's 8) | 6 | same solves (4 of 1,600 differ), ~1.1x env step |
 | vae_dtype | float32 | bfloat16 | the VAE is 91 % of the learning FLOPs; float32 parameters |
-| vae_attention | einsum | auto | broadcast sums on a GPU (the same attention, ~3 % off an update on an H200), einsum on a CPU |
+| vae_attention | einsum | auto | broadcast sums on a GPU (same attention, ~3 % faster), einsum on a CPU |
 | vae_recon_fraction | 1.0 | 0.25 | the decoder on a random quarter of each minibatch (unbiased) |
 | env.contacts | whole | lower_legs | only the soles' and shins' floor pairs (and self contacts) |
 
