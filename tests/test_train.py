@@ -548,13 +548,14 @@ def test_recipe_switch_moves_only_the_fields_left_at_the_recipe(monkeypatch):
     horizon = expert.expert_config(recipe="fast_horizon")
     assert (horizon.gamma, horizon.penalty_ramp_start, horizon.penalty_ramp_updates) == (0.99, 0.25, 200)
     assert horizon.action_rate_noise_offset and not base.action_rate_noise_offset
-    assert (horizon.update_epochs, recipes.RECIPES["fast"]["update_epochs"]) == (2, 5)
+    assert (horizon.update_epochs, horizon.num_minibatches) == (1, 8)
+    assert (recipes.RECIPES["fast"]["update_epochs"], recipes.RECIPES["fast"]["num_minibatches"]) == (5, 4)
     assert horizon.num_envs == 8192 and horizon.vae_dtype == "bfloat16"     # fast's other settings
     back = horizon.copy_and_resolve_references()
     back.recipe = "paper"
     recipes.switch(back, horizon, overridden={"recipe"})
     assert (back.gamma, back.penalty_ramp_start, back.penalty_ramp_updates) == (0.97, 1.0, 0)
-    assert not back.action_rate_noise_offset and back.update_epochs == 4
+    assert not back.action_rate_noise_offset and (back.update_epochs, back.num_minibatches) == (4, 32)
     assert back.num_envs == 32768 and back.lr_schedule == "constant"
     assert (horizon.lr_max, back.lr_max) == (3e-3, 1e-2)
     paper = expert.expert_config(recipe="paper")

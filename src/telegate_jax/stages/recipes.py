@@ -40,7 +40,7 @@ dance_fight command on an H100 (21.9 % at 20 minutes under 1e-2) had SR 80.9 % a
 | gamma | 0.97 | 0.99 | a 2 s horizon instead of 0.66 s: a fall is seen coming |
 | penalty_ramp_* | 1.0, 0 | 0.25, 200 | penalties but termination's: 1/4 to whole by update 200 |
 | action_rate_noise_offset | False | True | the penalty's share of the sampling noise added back |
-| update_epochs | 5 (paper 4) | 2 | the KL target, not the epochs, sets each update's step |
+| update_epochs x num_minibatches | 5 x 4 (paper 4 x 32) | 1 x 8 | each sample once: 0.80 of the env step |
 
 Early on, an exploring policy's action-rate, foot and smoothness penalties outweigh its
 tracking terms, so with the whole penalties every step it stays up loses reward; the ramp
@@ -58,7 +58,13 @@ error 3 mm larger. 2 epochs then learned more per update than 3 (SR 61.8 against
 update 400, 38.2 against 28.4 % at update 200; the learning rate settling ~1.2x higher, the
 KL at 0.0105 against 0.013) for ~6 % less time an update, with the same tracked-body
 error; a KL target of 0.02 instead drove the learning rate to its 1e-2 ceiling and
-learned almost nothing (7 % at update 400). Not measured on the other groups, so `fast`
+learned almost nothing (7 % at update 400). One epoch of 8 minibatches keeps 2 x 4's
+8 SGD steps an update but uses each sample once: 1.27 s an update on an H100 instead of
+1.38 (training at 0.80 of the env step), 8.4 GB of GPU memory instead of 12.9. In one
+20-minute process it had the same SR a minute (50.0 % at 10.0 minutes, 84.0 % at 20.1;
+2 x 4: 48.9 % at 10.0, 86.2 % at 20.5), 0-11 points less at equal updates (6 at the
+median), and a tracked-body error that stayed at 6.1 cm where 2 x 4's drifted to 6.8-7.2
+(E_mpjpe 51 against 59 mm at 84-86 % SR); one seed each. Not measured on the other groups, so `fast`
 stays the default.
 `expert_config` keeps the whole scene for a config whose groups include fall_getup, whose
 motions lie on the floor (the evaluation always judges in the whole scene).
@@ -87,11 +93,11 @@ RECIPES = {
              "action_rate_noise_offset": False, "lr_max": 3e-3},
 }
 # `fast` with a 2 s horizon, the penalties ramped in, the action-rate penalty's noise
-# share added back and 2 epochs: more SR a minute on dance_fight in its first 20 minutes,
-# at a larger tracking error (the second table)
+# share added back and each sample used once (1 epoch x 8 minibatches): more SR a minute
+# on dance_fight in its first 20 minutes (the second table)
 RECIPES["fast_horizon"] = {**RECIPES["fast"], "gamma": 0.99, "penalty_ramp_start": 0.25,
                            "penalty_ramp_updates": 200, "action_rate_noise_offset": True,
-                           "update_epochs": 2}
+                           "update_epochs": 1, "num_minibatches": 8}
 DEFAULT = "fast"
 
 
