@@ -63,6 +63,19 @@ def test_success_rate_panels_plot_the_evaluated_updates_against_steps_and_minute
     assert not any(math.isnan(y) for y in by_minutes.get_ydata())
 
 
+def test_runs_without_an_evaluation_say_so_in_the_success_rate_panels(tmp_path):
+    _write_run(tmp_path / "run", _rows([0.9] * 6))              # eval_every=0: SR all nan
+    fig = plots.learning_curve_figure([tmp_path / "run"])
+    for title in ("success rate, in-training", "success rate (%) against wall-clock"):
+        ax = _axis(fig, title)
+        assert not ax.lines and not ax.child_axes               # no minutes axis on nothing
+        assert any("no in-training evaluation" in t.get_text() for t in ax.texts)
+    # a run with evaluations keeps its panels free of the note
+    _write_run(tmp_path / "evaluated", _rows([0.9] * 6, sr_every=2))
+    fig = plots.learning_curve_figure([tmp_path / "evaluated"])
+    assert not _axis(fig, "success rate, in-training").texts
+
+
 def test_a_single_run_s_categories_get_their_own_success_rate_lines(tmp_path):
     rows = _rows([0.9] * 4, sr_every=2)
     for r in rows:

@@ -119,7 +119,11 @@ def learning_curve_figure(run_dirs):
     sr_minutes.set_xlabel("minutes since the process started (compile included)")
     for ax in (sr_steps, sr_minutes):
         ax.set_ylim(-2, 102)
-    if first is not None and len(first[0]) >= 2:
+        if not sr_steps.lines:   # runs with eval_every=0: say so, rather than empty axes
+            ax.text(0.5, 0.5, "no in-training evaluation in these runs\n(--config.eval_every=0)",
+                    transform=ax.transAxes, ha="center", va="center", fontsize=9, color="0.4")
+    # the minutes axis labels the SR points; without any it would only crowd the empty panel
+    if sr_steps.lines and first is not None and len(first[0]) >= 2:
         steps, minutes = first
         top = sr_steps.secondary_xaxis("top", functions=(lambda x: _interp(x, steps, minutes),
                                                          lambda t: _interp(t, minutes, steps)))
