@@ -1,9 +1,9 @@
 """Expert for the dance_fight group (dance and martial arts clips), `fast_horizon` recipe.
 
 `fast_horizon` is the default `fast` recipe with gamma 0.99, the penalties ramped in over
-200 updates, the action-rate penalty's noise share added back and each sample used once
-(1 epoch of 8 minibatches; stages/recipes.py): on these clips, more SR in its first 20
-minutes than `fast` (bench/README.md §1), at a larger tracking error. `--config.recipe=fast`
+200 updates and the action-rate penalty's noise share added back (stages/recipes.py): on
+these clips, more SR in its first 20 minutes than `fast` (bench/README.md §1), at a larger
+tracking error. `--config.recipe=fast`
 or `=paper` switch back.
 
 G1 Moves' 47 dance and karate clips: `make gpu-prep` packs them into .gpu_data/dance_fight;

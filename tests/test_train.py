@@ -542,14 +542,16 @@ def test_recipe_switch_moves_only_the_fields_left_at_the_recipe(monkeypatch):
     assert cfg.num_envs == 4 and cfg.learning_rate == 5e-4
     assert cfg.lr_schedule == "constant" and cfg.env.profile == "default" and cfg.env.start_frame == "first"
     assert base.env.solver_ls_iterations == 6 and cfg.env.solver_ls_iterations == 0   # the scene's 8
-    assert cfg.update_epochs == 1                 # tiny_config's own value stays
+    assert cfg.num_minibatches == 2               # tiny_config's own value stays
+    assert cfg.update_epochs == 4                 # tiny_config's 1 is fast's own, so it moves
     assert (base.vae_dtype, base.vae_recon_fraction, base.env.contacts) == ("bfloat16", 0.25, "lower_legs")
     assert (cfg.vae_dtype, cfg.vae_recon_fraction, cfg.env.contacts) == ("float32", 1.0, "whole")
     horizon = expert.expert_config(recipe="fast_horizon")
     assert (horizon.gamma, horizon.penalty_ramp_start, horizon.penalty_ramp_updates) == (0.99, 0.25, 200)
     assert horizon.action_rate_noise_offset and not base.action_rate_noise_offset
     assert (horizon.update_epochs, horizon.num_minibatches) == (1, 8)
-    assert (recipes.RECIPES["fast"]["update_epochs"], recipes.RECIPES["fast"]["num_minibatches"]) == (5, 4)
+    fast = expert.expert_config()
+    assert fast.recipe == "fast" and (fast.update_epochs, fast.num_minibatches) == (1, 8)
     assert horizon.num_envs == 8192 and horizon.vae_dtype == "bfloat16"     # fast's other settings
     back = horizon.copy_and_resolve_references()
     back.recipe = "paper"

@@ -10,7 +10,7 @@ BeyondMimic (README, "Training recipes", has the measurements):
 | setting | paper | fast | why |
 |---|---|---|---|
 | num_envs x unroll_length | 32768 x 20 | 8192 x 24 | ~4x more policy updates a minute |
-| update_epochs x num_minibatches | 4 x 32 | 5 x 4 | 20 large steps, not 128 small ones |
+| update_epochs x num_minibatches | 4 x 32 | 1 x 8 | 8 large steps on each sample once, not 128 small ones |
 | learning_rate, lr_schedule | 3e-4 constant | 1e-3 adaptive KL (0.01) | the step follows the policy |
 | lr_max | 1e-2 (unused) | 3e-3 | a rate that ran to 1e-2 collapsed the policy's std |
 | env.profile | default (2 ms x 10) | fast (5 ms x 4) | 2.5x the physics rate |
@@ -33,14 +33,23 @@ above 3e-3; the walk_run runs peaked at 1.2-3.1e-3. The cap of 3e-3 keeps the ra
 runs stayed (bench/README.md §1, "... the learning rate's cap"). With it the same
 dance_fight command on an H100 (21.9 % at 20 minutes under 1e-2) had SR 80.9 % at 17.9 minutes.
 
-`fast_horizon` (experiments/dance_fight.py's) is `fast` with four more changes:
+update_epochs x num_minibatches: 5 x 4 until 1 x 8 matched it a minute. walk_run on an H100
+(two seeds of 1 x 8, one 9-minute process each, the second with the compilation cache
+warm; 5 x 4 one seed): SR 94.7 % at 7.9 and 7.1 minutes, 100 and 97.4 % at 9.1 and 8.6
+(5 x 4: 92.1 % at 7.7, 100 % at 8.6); less SR an update (94.7 % at updates 200 and 275
+against 100 % at 200) in 1.27 s an update instead of 1.84, so training runs at 0.80 of the
+env step instead of 0.55; the same tracked-body error (5.2 against 5.4 cm), and the
+9-minute checkpoint's evaluation E_mpjpe 45.6 against 48.5 mm (SR 100 % both). On
+dance_fight (`fast_horizon`) the same SR a minute as 2 x 4 and a lower tracking error
+(below).
+
+`fast_horizon` (experiments/dance_fight.py's) is `fast` with three more changes:
 
 | setting | paper, fast | fast_horizon | why |
 |---|---|---|---|
 | gamma | 0.97 | 0.99 | a 2 s horizon instead of 0.66 s: a fall is seen coming |
 | penalty_ramp_* | 1.0, 0 | 0.25, 200 | penalties but termination's: 1/4 to whole by update 200 |
 | action_rate_noise_offset | False | True | the penalty's share of the sampling noise added back |
-| update_epochs x num_minibatches | 5 x 4 (paper 4 x 32) | 1 x 8 | each sample once: 0.80 of the env step |
 
 Early on, an exploring policy's action-rate, foot and smoothness penalties outweigh its
 tracking terms, so with the whole penalties every step it stays up loses reward; the ramp
@@ -64,8 +73,8 @@ learned almost nothing (7 % at update 400). One epoch of 8 minibatches keeps 2 x
 20-minute process it had the same SR a minute (50.0 % at 10.0 minutes, 84.0 % at 20.1;
 2 x 4: 48.9 % at 10.0, 86.2 % at 20.5), 0-11 points less at equal updates (6 at the
 median), and a tracked-body error that stayed at 6.1 cm where 2 x 4's drifted to 6.8-7.2
-(E_mpjpe 51 against 59 mm at 84-86 % SR); one seed each. Not measured on the other groups, so `fast`
-stays the default.
+(E_mpjpe 51 against 59 mm at 84-86 % SR); one seed each. So `fast` took 1 x 8 too, after
+the walk_run runs above.
 `expert_config` keeps the whole scene for a config whose groups include fall_getup, whose
 motions lie on the floor (the evaluation always judges in the whole scene).
 
@@ -84,7 +93,7 @@ RECIPES = {
               "env.contacts": "whole",
               "gamma": 0.97, "penalty_ramp_start": 1.0, "penalty_ramp_updates": 0,
               "action_rate_noise_offset": False, "lr_max": 1e-2},
-    "fast": {"num_envs": 8192, "unroll_length": 24, "update_epochs": 5, "num_minibatches": 4,
+    "fast": {"num_envs": 8192, "unroll_length": 24, "update_epochs": 1, "num_minibatches": 8,
              "learning_rate": 1e-3, "lr_schedule": "adaptive_kl", "net_precision": "tensorfloat32",
              "env.profile": "fast", "env.start_frame": "uniform", "env.solver_ls_iterations": 6,
              "vae_dtype": "bfloat16", "vae_attention": "auto", "vae_recon_fraction": 0.25,
@@ -92,12 +101,10 @@ RECIPES = {
              "gamma": 0.97, "penalty_ramp_start": 1.0, "penalty_ramp_updates": 0,
              "action_rate_noise_offset": False, "lr_max": 3e-3},
 }
-# `fast` with a 2 s horizon, the penalties ramped in, the action-rate penalty's noise
-# share added back and each sample used once (1 epoch x 8 minibatches): more SR a minute
-# on dance_fight in its first 20 minutes (the second table)
+# `fast` with a 2 s horizon, the penalties ramped in and the action-rate penalty's noise
+# share added back: more SR a minute on dance_fight in its first 20 minutes (the second table)
 RECIPES["fast_horizon"] = {**RECIPES["fast"], "gamma": 0.99, "penalty_ramp_start": 0.25,
-                           "penalty_ramp_updates": 200, "action_rate_noise_offset": True,
-                           "update_epochs": 1, "num_minibatches": 8}
+                           "penalty_ramp_updates": 200, "action_rate_noise_offset": True}
 DEFAULT = "fast"
 
 
