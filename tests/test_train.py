@@ -98,8 +98,13 @@ def test_the_update_compiled_ahead_beside_the_setup_trains_the_same_bits(setup, 
     assert parts["lower_s"] > 0 and parts["compile_s"] > 0 and parts["run_s"] > 0
     assert 0 <= parts["waited_s"] <= parts["lower_s"] + parts["compile_s"]
     assert parts["waited_s"] + parts["run_s"] == pytest.approx(first["first_update_s"])
+    # each half's compile, side by side inside the thread's: neither longer than the whole
+    halves = parts["collect_compile_s"], parts["learn_compile_s"]
+    assert all(0 < h <= parts["compile_s"] for h in halves)
+    assert max(halves) >= 0.5 * parts["compile_s"]
     line = runner.first_update_line(first["first_update_s"], parts)   # the console's
-    assert f"XLA {parts['compile_s']:.0f} s" in line and f"{parts['run_s']:.0f} s its run" in line
+    assert f"XLA {parts['compile_s']:.0f} s (collect {halves[0]:.0f} s, learn {halves[1]:.0f} s" in line
+    assert f"{parts['run_s']:.0f} s its run" in line
     assert runner.first_update_line(12.3, {}) == "first update 12 s (compile and first run)"
     # resumed with the setup waiting for the thread's trace first (--config.ahead_trace_first)
     trace_first = ahead.copy_and_resolve_references()

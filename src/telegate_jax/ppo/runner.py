@@ -163,6 +163,9 @@ class AheadCompile:
         out = {"lower_s": self.lower_s, "compile_s": self.compile_s, "waited_s": self.waited_s}
         if self.waited_s is not None:
             out["run_s"] = first_update_s - self.waited_s
+        # a split update's halves, compiled side by side (train.SplitCompiled)
+        for half, seconds in getattr(self._executable, "compile_s", {}).items():
+            out[f"{half}_compile_s"] = seconds
         return out
 
 
@@ -172,8 +175,12 @@ def first_update_line(first_update_s: float, parts: dict) -> str:
     line = f"first update {first_update_s:.0f} s"
     if parts.get("waited_s") is None:
         return line + " (compile and first run)"
+    halves = ""
+    if parts.get("collect_compile_s") is not None:
+        halves = (f" (collect {parts['collect_compile_s']:.0f} s, learn "
+                  f"{parts['learn_compile_s']:.0f} s, side by side)")
     return (f"{line}: {parts['waited_s']:.0f} s waiting for its compile (tracing and lowering "
-            f"{parts['lower_s']:.0f} s, XLA {parts['compile_s']:.0f} s, both from the setup on), "
+            f"{parts['lower_s']:.0f} s, XLA {parts['compile_s']:.0f} s{halves}, both from the setup on), "
             f"{parts['run_s']:.0f} s its run")
 
 

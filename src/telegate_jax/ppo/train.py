@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import time
 from typing import Any
 
 import jax
@@ -405,6 +406,11 @@ class SplitUpdate:
             _with_shardings(rollout_shapes, ROLLOUT_SPECS, self.mesh)))
 
 
+def _timed_compile(lowered):
+    t0 = time.monotonic()
+    return lowered.compile(), time.monotonic() - t0
+
+
 class SplitLowered:
     """`SplitUpdate.lower`'s result: `compile()` compiles both halves on two threads."""
 
@@ -416,16 +422,20 @@ class SplitLowered:
 
     def compile(self):
         with concurrent.futures.ThreadPoolExecutor(2, thread_name_prefix="update-half") as pool:
-            learn = pool.submit(self.learn.compile)
-            collect = self.collect.compile()
-            return SplitCompiled(collect, learn.result())
+            learn = pool.submit(_timed_compile, self.learn)
+            collect, collect_s = _timed_compile(self.collect)
+            learn, learn_s = learn.result()
+            # which half bounds a cold start (XLA's compile and autotuning of each)
+            return SplitCompiled(collect, learn, {"collect": collect_s, "learn": learn_s})
 
 
 class SplitCompiled:
-    """Both halves' executables, called as the update is."""
+    """Both halves' executables, called as the update is; `compile_s`: each half's compile
+    seconds (side by side, so the update's compile is about the larger)."""
 
-    def __init__(self, collect, learn):
+    def __init__(self, collect, learn, compile_s=None):
         self.collect, self.learn = collect, learn
+        self.compile_s = compile_s or {}
 
     def __call__(self, ts, env_params, library):
         return self.learn(*self.collect(ts, env_params, library))
