@@ -96,7 +96,9 @@
 #                             package: a 2-update training of each config of CONFIGS (default
 #                             walk_run, and dance_fight where .gpu_data/dance_fight is carried)
 #                             into one empty cache (seeded from SEED_ARCHIVE if set), then
-#                             $OUT/jaxlib-<version>.zip, to copy to src/telegate_jax/xla_autotune/
+#                             $OUT/jaxlib-<version>.zip, one GPU model's; join those of several
+#                             models with `python -m telegate_jax.jax_cache merge-autotune` into
+#                             src/telegate_jax/xla_autotune/jaxlib-<version>.zip
 #   bench/gpu.sh solvercap    the env step under Newton and line-search caps, side by side
 #                             (bench/solver_cap_rate.py; VARIANTS "N:L ...", ENVS default
 #                             8192, MOTIONS)

@@ -7,8 +7,9 @@ warm cache turns that into seconds for every later process.
 
 On a GPU most of a cold compile is XLA's autotuning: it times candidate kernels for
 every matmul fusion and keeps the fastest. jax points XLA's per-fusion autotune cache
-at `<cache>/xla_gpu_per_fusion_autotune_cache_dir`: one small text file per fusion, named
-by a hash of the GPU model's description and the fusion's HLO. Those results hold on every
+at `<cache>/xla_gpu_per_fusion_autotune_cache_dir`: one small file per fusion, named by a
+hash of the GPU model's description and the fusion's HLO (older XLA: `<hash>.textproto`;
+jaxlib 0.11: `<hash of the device and build>/<hash>.pb`, a binary protobuf). Those results hold on every
 machine with the same GPU model and XLA build, so the package may ship them
 (`xla_autotune/jaxlib-<version>.zip`, made with `python -m telegate_jax.jax_cache
 export-autotune`), and `enable()` copies in the entries the cache lacks. A fresh machine
@@ -88,9 +89,20 @@ def autotune_source() -> Path | None:
     return shipped if shipped.is_file() else None
 
 
-# XLA names an entry by the base64 of its key's SHA-256 (autotuner_util.cc); its own
-# temporary files go to a tmp/ folder beside them
-ENTRY_NAME = re.compile(r"^[A-Za-z0-9_\-+=]+\.textproto$")
+# XLA names an entry by a hash of its key: older builds write `<base64 SHA-256>.textproto`
+# (autotuner_util.cc), jaxlib 0.11 `<16 hex>/<32 hex>.pb`; its own temporary files go to a
+# tmp/ folder, and ours are dot-files, so neither matches
+ENTRY_DIR = re.compile(r"^[A-Za-z0-9_\-]+$")
+ENTRY_FILE = re.compile(r"^[A-Za-z0-9_\-+=]+\.(textproto|pb)$")
+
+
+def is_entry_name(name: str) -> bool:
+    """An archive member or a path relative to the autotune folder that names an entry:
+    a file, alone or in one folder, never `..` or absolute."""
+    parts = name.split("/")
+    if len(parts) > 2 or not ENTRY_FILE.match(parts[-1]):
+        return False
+    return len(parts) == 1 or (ENTRY_DIR.match(parts[0]) is not None and parts[0] != "tmp")
 
 
 def read_manifest(archive: zipfile.ZipFile, source: Path) -> dict:
@@ -124,35 +136,45 @@ def seed_autotune(cache: str | os.PathLike, source: str | os.PathLike,
                 return 0
             names = [n for n in archive.namelist() if n != MANIFEST]
             for name in names:
-                if not ENTRY_NAME.match(name):
+                if not is_entry_name(name):
                     raise ValueError(f"{source}: {name!r} is not an autotune entry's name")
             target.mkdir(parents=True, exist_ok=True)
-            have = {p.name for p in target.iterdir()}
+            have = set(entry_names(cache))
             added = 0
             for name in names:
                 if name in have:
                     continue
-                data = archive.read(name)
-                try:
-                    data.decode("utf-8")
-                except UnicodeDecodeError:
-                    raise ValueError(f"{source}: {name} is not text; XLA would fail the compile "
-                                     "on it") from None
+                data = archive.read(name)   # the zip's CRC check refuses a damaged member
+                if name.endswith(".textproto"):
+                    try:
+                        data.decode("utf-8")
+                    except UnicodeDecodeError:
+                        raise ValueError(f"{source}: {name} is not text; XLA would fail the "
+                                         "compile on it") from None
                 # write then rename, as XLA does, so that no reader sees half a file
-                tmp = target / f".{name}.{os.getpid()}.tmp"
+                path = target / name
+                path.parent.mkdir(exist_ok=True)
+                tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
                 tmp.write_bytes(data)
-                os.replace(tmp, target / name)
+                os.replace(tmp, path)
                 added += 1
     except (zipfile.BadZipFile, zlib.error, EOFError) as e:
         raise ValueError(f"{source}: not a readable autotune archive ({e})") from None
     return added
 
 
-def autotune_entries(cache: str | os.PathLike) -> list[Path]:
+def entry_names(cache: str | os.PathLike) -> list[str]:
+    """The cache's autotune entries, as paths relative to its autotune folder."""
     folder = Path(cache) / AUTOTUNE_SUBDIR
     if not folder.is_dir():
         return []
-    return sorted(p for p in folder.iterdir() if p.is_file() and ENTRY_NAME.match(p.name))
+    return sorted(name for p in folder.rglob("*") if p.is_file()
+                  and is_entry_name(name := p.relative_to(folder).as_posix()))
+
+
+def autotune_entries(cache: str | os.PathLike) -> list[Path]:
+    folder = Path(cache) / AUTOTUNE_SUBDIR
+    return [folder / name for name in entry_names(cache)]
 
 
 def device_kind() -> str:
@@ -166,21 +188,62 @@ def device_kind() -> str:
 def export_autotune(cache: str | os.PathLike, out: str | os.PathLike, note: str = "") -> dict:
     """Write the cache's per-fusion autotune entries to the archive `out` with a manifest
     (jaxlib version, entries per GPU model, date, `note`); returns the manifest."""
-    entries = autotune_entries(cache)
+    entries = entry_names(cache)
     if not entries:
         raise ValueError(f"{Path(cache) / AUTOTUNE_SUBDIR}: no autotune entries (run a GPU "
                          "compile with this cache first)")
-    manifest = {"jaxlib": jaxlib_version(), "entries": len(entries), "device": device_kind(),
+    manifest = {"jaxlib": jaxlib_version(), "entries": len(entries), "devices": [device_kind()],
                 "created": time.strftime("%Y-%m-%d"), "note": note}
+    folder = Path(cache) / AUTOTUNE_SUBDIR
+    write_archive(out, manifest, {name: (folder / name).read_bytes() for name in entries})
+    return manifest
+
+
+def write_archive(out: str | os.PathLike, manifest: dict, entries: dict[str, bytes]) -> None:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
     with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as archive:
         archive.writestr(MANIFEST, json.dumps(manifest, indent=1))
-        for p in entries:
-            archive.write(p, p.name)
+        for name in sorted(entries):
+            archive.writestr(name, entries[name])
     os.replace(tmp, out)
-    return manifest
+
+
+def merge_autotune(out: str | os.PathLike, sources: list[str | os.PathLike], note: str = "") -> dict:
+    """One archive of the entries of `sources`, all of one jaxlib: made on several GPU
+    models, it serves each (XLA keys every entry by the GPU's description). Where two hold
+    the same entry, the first source's is kept. Returns the manifest."""
+    entries: dict[str, bytes] = {}
+    manifests = []
+    for source in map(Path, sources):
+        try:
+            with zipfile.ZipFile(source) as archive:
+                manifest = read_manifest(archive, source)
+                for name in archive.namelist():
+                    if name == MANIFEST:
+                        continue
+                    if not is_entry_name(name):
+                        raise ValueError(f"{source}: {name!r} is not an autotune entry's name")
+                    entries.setdefault(name, archive.read(name))
+        except (zipfile.BadZipFile, zlib.error, EOFError) as e:
+            raise ValueError(f"{source}: not a readable autotune archive ({e})") from None
+        if manifests and manifest["jaxlib"] != manifests[0]["jaxlib"]:
+            raise ValueError(f"{source}: jaxlib {manifest['jaxlib']}, but {sources[0]} is of "
+                             f"{manifests[0]['jaxlib']}; an archive serves one jaxlib")
+        manifests.append(manifest)
+    if not manifests:
+        raise ValueError("merge-autotune: no archives given")
+    devices = sorted({d for m in manifests for d in archive_devices(m)})
+    merged = {"jaxlib": manifests[0]["jaxlib"], "entries": len(entries), "devices": devices,
+              "created": time.strftime("%Y-%m-%d"), "note": note, "parts": manifests}
+    write_archive(out, merged, entries)
+    return merged
+
+
+def archive_devices(manifest: dict) -> list[str]:
+    # archives of the first export named a single "device"
+    return list(manifest.get("devices") or [manifest.get("device", "unknown GPU")])
 
 
 def main(argv=None) -> int:
@@ -194,23 +257,44 @@ def main(argv=None) -> int:
     export.add_argument("out", nargs="?", default=None)
     export.add_argument("--cache", default=None)
     export.add_argument("--note", default="", help="what was compiled (configs, env counts)")
+    merge = sub.add_parser("merge-autotune", help="one archive of several (e.g. made on two "
+                           "GPU models) of the same jaxlib")
+    merge.add_argument("out")
+    merge.add_argument("sources", nargs="+")
+    merge.add_argument("--note", default="")
     args = parser.parse_args(argv)
-    cache = Path(args.cache) if args.cache else cache_dir()
+    cache = Path(args.cache) if getattr(args, "cache", None) else cache_dir()
     if args.command == "info":
-        entries = autotune_entries(cache)
+        names = entry_names(cache)
+        folders: dict[str, int] = {}
+        for name in names:
+            folder = name.split("/")[0] if "/" in name else "."
+            folders[folder] = folders.get(folder, 0) + 1
+        # XLA keeps one folder per card description: one the archive lacks means its
+        # entries did not match this card
         print(f"cache: {cache}")
-        print(f"autotune entries: {len(entries)}")
+        print(f"autotune entries: {len(names)}"
+              + "".join(f"; {f}: {n}" for f, n in sorted(folders.items())))
         source = autotune_source()
-        none = f"nothing (no archive for jaxlib {jaxlib_version()})"
-        print(f"seeds autotune entries from: {source or none}")
+        if source is None:
+            print(f"seeds autotune entries from: nothing (no archive for jaxlib {jaxlib_version()})")
+        else:
+            with zipfile.ZipFile(source) as archive:
+                manifest = read_manifest(archive, source)
+            print(f"seeds autotune entries from: {source} ({manifest.get('entries')} entries of "
+                  f"jaxlib {manifest['jaxlib']}, tuned on {', '.join(archive_devices(manifest))})")
         return 0
+    out = args.out or shipped_autotune()
     try:
-        manifest = export_autotune(cache, args.out or shipped_autotune(), args.note)
+        if args.command == "merge-autotune":
+            manifest = merge_autotune(out, args.sources, args.note)
+        else:
+            manifest = export_autotune(cache, out, args.note)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
-    print(f"wrote {args.out or shipped_autotune()}: {manifest['entries']} entries tuned on "
-          f"{manifest['device']}, jaxlib {manifest['jaxlib']}")
+    print(f"wrote {out}: {manifest['entries']} entries tuned on "
+          f"{', '.join(archive_devices(manifest))}, jaxlib {manifest['jaxlib']}")
     return 0
 
 
