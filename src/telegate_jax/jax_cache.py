@@ -118,6 +118,15 @@ def read_manifest(archive: zipfile.ZipFile, source: Path) -> dict:
     return manifest
 
 
+def archive_entries(archive: zipfile.ZipFile, source: Path) -> list[str]:
+    """The archive's entry names, all checked before any is used."""
+    names = [n for n in archive.namelist() if n != MANIFEST]
+    for name in names:
+        if not is_entry_name(name):
+            raise ValueError(f"{source}: {name!r} is not an autotune entry's name")
+    return names
+
+
 def seed_autotune(cache: str | os.PathLike, source: str | os.PathLike,
                   version: str | None = None) -> int:
     """Copy into `cache`'s per-fusion autotune folder the entries of `source` that it
@@ -134,10 +143,7 @@ def seed_autotune(cache: str | os.PathLike, source: str | os.PathLike,
                 print(f"warning: {source} holds autotune results of jaxlib {manifest['jaxlib']}, "
                       f"this is {running}: not used", file=sys.stderr)
                 return 0
-            names = [n for n in archive.namelist() if n != MANIFEST]
-            for name in names:
-                if not is_entry_name(name):
-                    raise ValueError(f"{source}: {name!r} is not an autotune entry's name")
+            names = archive_entries(archive, source)
             target.mkdir(parents=True, exist_ok=True)
             have = set(entry_names(cache))
             added = 0
@@ -220,11 +226,7 @@ def merge_autotune(out: str | os.PathLike, sources: list[str | os.PathLike], not
         try:
             with zipfile.ZipFile(source) as archive:
                 manifest = read_manifest(archive, source)
-                for name in archive.namelist():
-                    if name == MANIFEST:
-                        continue
-                    if not is_entry_name(name):
-                        raise ValueError(f"{source}: {name!r} is not an autotune entry's name")
+                for name in archive_entries(archive, source):
                     entries.setdefault(name, archive.read(name))
         except (zipfile.BadZipFile, zlib.error, EOFError) as e:
             raise ValueError(f"{source}: not a readable autotune archive ({e})") from None
